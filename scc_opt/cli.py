@@ -1,0 +1,135 @@
+"""The ``scc-opt`` command line.
+
+Commands
+--------
+``scc-opt run EXPERIMENT [--out DIR] [--seeds N] [--steps S] [--workers W]``
+    Run an experiment TOML (a path or a name in ``experiments/``) and write
+    ``summary.json``, ``runs.csv``, ``report.md`` and figures into ``DIR``
+    (default ``results/<experiment>``).
+``scc-opt list``
+    The shipped planners and experiments.
+``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
+    Per-step plan latency of planners on the paper scenario.
+
+Bad input prints one line ``scc-opt: error: <file>: field '<f>': <what>`` and
+exits with code 2; Ctrl-C exits with 130 and leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .errors import ConfigError
+
+__all__ = ["main"]
+
+
+def _cmd_run(args) -> int:
+    from .experiments import load_experiment, progress_printer, run_experiment, summarize
+    from .report import write_outputs
+
+    exp = load_experiment(args.experiment, seeds=args.seeds, steps=args.steps)
+    if args.workers < 1:
+        raise ConfigError(f"expected an integer >= 1, got {args.workers}", field="--workers")
+    out = Path(args.out) if args.out else Path("results") / exp.name
+    n_runs = len(exp.rows) * len(exp.seeds)
+    print(
+        f"scc-opt: {exp.name}: {len(exp.rows)} rows x {len(exp.seeds)} seeds = {n_runs} runs"
+        f" of {exp.steps} steps, {args.workers} worker(s)",
+        file=sys.stderr,
+    )
+    t0 = time.perf_counter()
+    results = run_experiment(exp, workers=args.workers, progress=progress_printer())
+    summary = summarize(exp, results)
+    write_outputs(out, exp, summary, results, figures=not args.no_figures)
+    print(f"scc-opt: wrote {out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    _print_table(summary)
+    return 0
+
+
+def _print_table(summary: dict) -> None:
+    print(
+        f"{'planner':<22} {'params':<24} {'control':>11} {'sensing':>11} {'total':>11}"
+        f" {'mean k':>7} {'plan ms':>8}"
+    )
+    for r in summary["rows"]:
+        p = ",".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in r["params"].items()
+        )
+        print(
+            f"{r['planner']:<22} {p:<24} {r['control_cost']['mean']:>11.4g}"
+            f" {r['sensing_cost']['mean']:>11.4g} {r['total_cost']['mean']:>11.4g}"
+            f" {r['mean_subcarriers']:>7.2f} {r['plan_time_ms']['median']:>8.3f}"
+        )
+
+
+def _cmd_list(args) -> int:
+    from .model import read_toml
+    from .planning.base import planner_types
+    from .planning.config import config_dirs
+
+    for kind in ("planners", "experiments"):
+        print(f"{kind}:")
+        seen = set()
+        for d in config_dirs(kind):
+            for f in sorted(d.glob("*.toml")) if d.is_dir() else []:
+                if f.stem in seen:
+                    continue
+                seen.add(f.stem)
+                try:
+                    data = read_toml(f)
+                    desc = data.get("description", "")
+                    tag = f"[{data['type']}] " if kind == "planners" and "type" in data else ""
+                except ConfigError as exc:
+                    tag, desc = "", f"(invalid: {exc})"
+                print(f"  {f.stem:<28} {tag}{desc}")
+    print(f"planner types: {', '.join(planner_types())}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    return run_bench(planners=args.planners, steps=args.steps, repeat=args.repeat, out=args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="scc-opt", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run an experiment")
+    r.add_argument("experiment", help="experiment TOML path or shipped name")
+    r.add_argument("--out", help="output folder (default results/<experiment>)")
+    r.add_argument("--seeds", type=int, help="number of seeds (overrides the file)")
+    r.add_argument("--steps", type=int, help="steps per run (overrides the file)")
+    r.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    r.set_defaults(func=_cmd_run)
+    ls = sub.add_parser("list", help="list shipped planners and experiments")
+    ls.set_defaults(func=_cmd_list)
+    b = sub.add_parser("bench", help="per-step plan latency of planners")
+    b.add_argument("--planners", nargs="*", help="planner names or paths (default: all shipped)")
+    b.add_argument("--steps", type=int, default=200, help="closed-loop steps per planner")
+    b.add_argument("--repeat", type=int, default=1, help="runs per planner")
+    b.add_argument("--out", help="write the JSON here (default results/bench.json)")
+    b.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"scc-opt: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nscc-opt: interrupted; no results written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

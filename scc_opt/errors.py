@@ -1,0 +1,46 @@
+"""Error types raised by scc_opt.
+
+Every error a user can cause with a bad config or a bad argument is a
+:class:`ConfigError`, whose message names the source (file) and the field and
+says what was expected. The CLI prints it on one line and exits with code 2.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ConfigError", "SolverError"]
+
+
+class ConfigError(ValueError):
+    """Invalid configuration or argument.
+
+    Parameters
+    ----------
+    message : str
+        What was wrong and what was expected.
+    field : str, optional
+        The offending field (dotted path for nested keys).
+    source : str, optional
+        Where the value came from (a file path or ``"argument"``).
+    """
+
+    def __init__(self, message: str, field: str | None = None, source: str | None = None):
+        self.field = field
+        self.source = source
+        self.reason = message
+        parts = []
+        if source:
+            parts.append(str(source))
+        if field:
+            parts.append(f"field '{field}'")
+        prefix = ": ".join(parts)
+        super().__init__(f"{prefix}: {message}" if prefix else message)
+
+    def located(self, source: str) -> ConfigError:
+        """Return the same error attributed to ``source`` (if it has none yet)."""
+        if self.source:
+            return self
+        return ConfigError(self.reason, field=self.field, source=source)
+
+
+class SolverError(RuntimeError):
+    """A solver could not be called at all (not a non-optimal status: those are reported)."""

@@ -1,0 +1,412 @@
+r"""The paper's generative model: UAV dynamics, CRLB sensing, goal prior, trajectory.
+
+State ``x = [rho, psi, v_rho, omega]`` (m, rad, m/s, rad/s), input
+``u = [a_rho, a_omega]``, ``k`` = number of OFDM subcarriers used for sensing.
+
+.. math::
+
+    x_{t+1} = A x_t + B u_t + w_t, \quad w_t \sim \mathcal N(0, Q), \qquad
+    y_t = C x_t + v_t, \quad v_t \sim \mathcal N(0, R(k_t)),
+
+    \sigma_r^2(k) = \frac{c^2}{8\pi^2\gamma (k/K)^2 B^2}, \qquad
+    R(k) = \operatorname{diag}(\sigma_r^2(k), \sigma_\theta^2).
+
+All classes are frozen dataclasses validated at construction; arrays are
+read-only copies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .validation import (
+    as_finite,
+    as_int,
+    as_pd_matrix,
+    as_positive,
+    as_vector,
+    frozen_array,
+)
+
+__all__ = [
+    "Dynamics",
+    "SensingModel",
+    "GoalPrior",
+    "Trajectory",
+    "Scenario",
+    "load_scenario",
+    "SCENARIO_NAMES",
+    "SCENARIO_OVERRIDES",
+    "NX",
+    "NU",
+    "NY",
+]
+
+NX, NU, NY = 4, 2, 2
+SPEED_OF_LIGHT = 3e8
+
+
+def _set(obj, name, value):
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True, eq=False)
+class Dynamics:
+    r"""Constant-acceleration polar dynamics.
+
+    Parameters
+    ----------
+    dt : float
+        Sampling interval in seconds (> 0).
+    Q : array_like, shape (4, 4) or (4,)
+        Process-noise covariance (PD); a length-4 list is the diagonal.
+
+    Notes
+    -----
+    .. math::
+
+        A = \begin{bmatrix} I_2 & \Delta t I_2 \\ 0 & I_2 \end{bmatrix},\quad
+        B = \begin{bmatrix} \tfrac12 \Delta t^2 I_2 \\ \Delta t I_2 \end{bmatrix},\quad
+        C = [I_2\; 0].
+    """
+
+    dt: float = 0.1
+    Q: np.ndarray = field(default_factory=lambda: np.diag([1e-2, 1e-3, 1e-2, 1e-3]))
+
+    def __post_init__(self):
+        _set(self, "dt", as_positive("dt", self.dt))
+        _set(self, "Q", as_pd_matrix("Q", self.Q, NX))
+
+    @cached_property
+    def A(self) -> np.ndarray:
+        dt = self.dt
+        return frozen_array(np.block([[np.eye(2), dt * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]]))
+
+    @cached_property
+    def B(self) -> np.ndarray:
+        dt = self.dt
+        return frozen_array(np.vstack([0.5 * dt**2 * np.eye(2), dt * np.eye(2)]))
+
+    @cached_property
+    def C(self) -> np.ndarray:
+        return frozen_array(np.hstack([np.eye(2), np.zeros((2, 2))]))
+
+
+@dataclass(frozen=True, eq=False)
+class SensingModel:
+    r"""TOA/AOA sensing with a CRLB ranging variance.
+
+    Parameters
+    ----------
+    K : int
+        Total subcarriers (>= 1).
+    bandwidth_hz : float
+        Total bandwidth ``B`` in Hz.
+    snr : float
+        Linear SNR ``gamma`` (not stated in the paper; 10 = 10 dB reproduces its
+        sensing cost).
+    sigma_theta_deg : float
+        AOA error standard deviation in degrees.
+    c : float
+        Propagation speed in m/s.
+
+    Notes
+    -----
+    With ``s = k^2`` the measurement information is linear in ``s``:
+
+    .. math::
+
+        R(k)^{-1} = \operatorname{diag}(a s, 1/\sigma_\theta^2), \qquad
+        a = \frac{8\pi^2\gamma B^2}{c^2 K^2}.
+    """
+
+    K: int = 64
+    bandwidth_hz: float = 200e6
+    snr: float = 10.0
+    sigma_theta_deg: float = 5.0
+    c: float = SPEED_OF_LIGHT
+
+    def __post_init__(self):
+        _set(self, "K", as_int("K", self.K, minimum=1))
+        _set(self, "bandwidth_hz", as_positive("bandwidth_hz", self.bandwidth_hz))
+        _set(self, "snr", as_positive("snr", self.snr))
+        _set(self, "sigma_theta_deg", as_positive("sigma_theta_deg", self.sigma_theta_deg))
+        _set(self, "c", as_positive("c", self.c))
+
+    @property
+    def info_coeff(self) -> float:
+        """``a`` in ``1/sigma_r^2(k) = a k^2`` (1/m^2)."""
+        return 8 * math.pi**2 * self.snr * self.bandwidth_hz**2 / (self.c**2 * self.K**2)
+
+    @property
+    def sigma_theta2(self) -> float:
+        """AOA variance in rad^2."""
+        return math.radians(self.sigma_theta_deg) ** 2
+
+    def check_k(self, k, field_name: str = "k") -> None:
+        """Raise :class:`ConfigError` unless every entry of ``k`` is in ``[1, K]``."""
+        arr = np.asarray(k, dtype=float)
+        if not np.all(np.isfinite(arr)) or np.any(arr < 1) or np.any(arr > self.K):
+            raise ConfigError(f"expected subcarriers in 1..{self.K}, got {k!r}", field=field_name)
+
+    def sigma_r2(self, k) -> np.ndarray | float:
+        """Ranging variance ``sigma_r^2(k)`` in m^2 (k may be real for relaxations)."""
+        self.check_k(k)
+        return 1.0 / (self.info_coeff * np.asarray(k, dtype=float) ** 2)
+
+    def R(self, k: float) -> np.ndarray:
+        """Measurement covariance ``R(k)``, shape (2, 2)."""
+        return np.diag([float(self.sigma_r2(k)), self.sigma_theta2])
+
+    def R_chol_diag(self, k: float) -> np.ndarray:
+        """Standard deviations ``sqrt(diag R(k))``, shape (2,)."""
+        return np.sqrt(np.array([float(self.sigma_r2(k)), self.sigma_theta2]))
+
+    def log_det_R(self, k) -> np.ndarray | float:
+        r""":math:`\log\det R(k) = \log\sigma_r^2(k) + \log\sigma_\theta^2`."""
+        return np.log(self.sigma_r2(k)) + math.log(self.sigma_theta2)
+
+
+@dataclass(frozen=True, eq=False)
+class GoalPrior:
+    r"""Preferences of the agent (the paper's goal prior).
+
+    .. math::
+
+        J_c(x, u) = (x - x^{des})^\top Q_{goal} (x - x^{des}) + u^\top R_{goal} u, \qquad
+        J_s(k) = \alpha k^2 + \beta \log\det R(k).
+    """
+
+    Q_goal: np.ndarray = field(default_factory=lambda: np.diag([10.0, 1.0, 0.1, 0.1]))
+    R_goal: np.ndarray = field(default_factory=lambda: np.diag([0.01, 0.01]))
+    alpha: float = 1e-3
+    beta: float = 1.0
+
+    def __post_init__(self):
+        _set(self, "Q_goal", as_pd_matrix("Q_goal", self.Q_goal, NX))
+        _set(self, "R_goal", as_pd_matrix("R_goal", self.R_goal, NU))
+        _set(self, "alpha", as_positive("alpha", self.alpha))
+        _set(self, "beta", as_positive("beta", self.beta))
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    r"""Desired trajectory around the base station.
+
+    .. math::
+
+        \rho(t) = A_\rho \sin(f t) + \rho_0, \quad \psi(t) = \omega^{des} t, \quad
+        v_\rho(t) = A_v \cos(f t), \quad \omega(t) = \omega^{des}, \qquad t = \text{step}\,\Delta t.
+
+    ``v_rho`` is kept as the paper writes it (``5 cos(0.5 t)``), which is not the
+    derivative of ``rho`` (``2.5 cos(0.5 t)``).
+    """
+
+    rho_offset: float = 100.0
+    rho_amplitude: float = 5.0
+    rho_freq: float = 0.5
+    v_rho_amplitude: float = 5.0
+    omega_des: float = 0.1
+
+    def __post_init__(self):
+        for name in ("rho_offset", "rho_amplitude", "rho_freq", "v_rho_amplitude", "omega_des"):
+            _set(self, name, as_finite(name, getattr(self, name)))
+
+    def desired(self, steps, dt: float) -> np.ndarray:
+        """Desired states at integer ``steps``: shape (4,) for a scalar, (n, 4) for an array."""
+        t = np.asarray(steps, dtype=float) * dt
+        out = np.stack(
+            [
+                self.rho_amplitude * np.sin(self.rho_freq * t) + self.rho_offset,
+                self.omega_des * t,
+                self.v_rho_amplitude * np.cos(self.rho_freq * t),
+                np.full_like(t, self.omega_des),
+            ],
+            axis=-1,
+        )
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything that defines one closed-loop problem.
+
+    Parameters
+    ----------
+    name : str
+    dynamics, sensing, goal, trajectory :
+        The model parts.
+    x0 : array_like, shape (4,)
+        True initial state.
+    W0 : array_like, shape (4, 4) or (4,)
+        Initial belief covariance (the paper does not state it; default ``Q``).
+        The initial belief mean is ``x0``.
+    steps : int
+        Closed-loop steps of a run (the paper: 628).
+    """
+
+    name: str = "paper"
+    dynamics: Dynamics = field(default_factory=Dynamics)
+    sensing: SensingModel = field(default_factory=SensingModel)
+    goal: GoalPrior = field(default_factory=GoalPrior)
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    x0: np.ndarray = field(default_factory=lambda: np.array([100.0, 0.0, 5.0, 0.1]))
+    W0: np.ndarray | None = None
+    steps: int = 628
+
+    def __post_init__(self):
+        _set(self, "x0", as_vector("x0", self.x0, NX))
+        W0 = self.dynamics.Q if self.W0 is None else self.W0
+        _set(self, "W0", as_pd_matrix("W0", W0, NX))
+        _set(self, "steps", as_int("steps", self.steps, minimum=1))
+
+    # -- named scenarios ---------------------------------------------------------------
+    @classmethod
+    def paper(cls) -> Scenario:
+        """The paper's values, ``gamma = 10``, range offset 100 (the initial state's range)."""
+        return cls(name="paper")
+
+    @classmethod
+    def paper_as_written(cls) -> Scenario:
+        """The paper's text literally: range offset 50 (a 50 m initial transient)."""
+        return cls(name="paper-as-written", trajectory=Trajectory(rho_offset=50.0))
+
+    # -- costs -------------------------------------------------------------------------
+    def desired(self, steps) -> np.ndarray:
+        """Desired state(s) at integer step(s); see :meth:`Trajectory.desired`."""
+        return self.trajectory.desired(steps, self.dynamics.dt)
+
+    def control_cost(self, x: np.ndarray, u: np.ndarray, step: int) -> float:
+        """``J_c(x, u)`` with ``x`` the state at ``step`` (paper Sec. 2.3)."""
+        e = x - self.desired(step)
+        return float(e @ self.goal.Q_goal @ e + u @ self.goal.R_goal @ u)
+
+    def sensing_cost(self, k) -> np.ndarray | float:
+        """``J_s(k) = alpha k^2 + beta log det R(k)`` (vectorised over ``k``)."""
+        k = np.asarray(k, dtype=float)
+        return self.goal.alpha * k**2 + self.goal.beta * self.sensing.log_det_R(k)
+
+    def k_star(self) -> int:
+        """Paper's sensing rule: ``argmin_{k in 1..K} J_s(k)`` (smallest k on ties)."""
+        ks = np.arange(1, self.sensing.K + 1)
+        return int(ks[np.argmin(self.sensing_cost(ks))])
+
+    def replace(self, **overrides) -> Scenario:
+        """A copy with flat overrides applied (names in :data:`SCENARIO_OVERRIDES`)."""
+        return _apply_overrides(self, overrides, source=None)
+
+
+# flat override name -> (part, attribute)
+SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
+    "alpha": ("goal", "alpha"),
+    "beta": ("goal", "beta"),
+    "Q_goal": ("goal", "Q_goal"),
+    "R_goal": ("goal", "R_goal"),
+    "snr": ("sensing", "snr"),
+    "K": ("sensing", "K"),
+    "bandwidth_hz": ("sensing", "bandwidth_hz"),
+    "sigma_theta_deg": ("sensing", "sigma_theta_deg"),
+    "dt": ("dynamics", "dt"),
+    "Q": ("dynamics", "Q"),
+    "rho_offset": ("trajectory", "rho_offset"),
+    "rho_amplitude": ("trajectory", "rho_amplitude"),
+    "rho_freq": ("trajectory", "rho_freq"),
+    "v_rho_amplitude": ("trajectory", "v_rho_amplitude"),
+    "omega_des": ("trajectory", "omega_des"),
+    "x0": (None, "x0"),
+    "W0": (None, "W0"),
+    "steps": (None, "steps"),
+    "name": (None, "name"),
+}
+
+SCENARIO_NAMES = {"paper": Scenario.paper, "paper-as-written": Scenario.paper_as_written}
+
+
+def _apply_overrides(base: Scenario, overrides: dict[str, Any], source: str | None) -> Scenario:
+    parts: dict[str, dict[str, Any]] = {}
+    top: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if key not in SCENARIO_OVERRIDES:
+            raise ConfigError(
+                f"unknown scenario key; expected one of {', '.join(sorted(SCENARIO_OVERRIDES))}",
+                field=key,
+                source=source,
+            )
+        part, attr = SCENARIO_OVERRIDES[key]
+        if part is None:
+            top[attr] = value
+        else:
+            parts.setdefault(part, {})[attr] = value
+    try:
+        kwargs = {p: dataclasses.replace(getattr(base, p), **kv) for p, kv in parts.items()}
+        default_w0 = np.array_equal(base.W0, base.dynamics.Q)
+        if "W0" not in top and "dynamics" in kwargs and default_w0:
+            top["W0"] = kwargs["dynamics"].Q  # keep the documented default W0 = Q
+        return dataclasses.replace(base, **kwargs, **top)
+    except ConfigError as exc:
+        raise exc.located(source) if source else exc from None
+
+
+def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
+    """Load a named scenario or a scenario TOML file and apply flat overrides.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        ``"paper"``, ``"paper-as-written"``, or a TOML file. The file may set
+        ``base = "<name>"`` (default ``"paper"``) and any key of
+        :data:`SCENARIO_OVERRIDES` at top level.
+    **overrides
+        Flat overrides, e.g. ``alpha=1e-2, snr=10, x0=[...]``. Matrices accept a
+        full nested list or a list of diagonal entries.
+
+    Raises
+    ------
+    ConfigError
+        Unknown name or key, malformed file, or an invalid value.
+    """
+    name = str(name_or_path)
+    if name in SCENARIO_NAMES:
+        base = SCENARIO_NAMES[name]()
+        return _apply_overrides(base, overrides, source="argument") if overrides else base
+    path = Path(name_or_path)
+    if path.suffix != ".toml" and not path.exists():
+        raise ConfigError(
+            f"unknown scenario; expected one of {', '.join(SCENARIO_NAMES)} or a .toml file",
+            field="scenario",
+            source=name,
+        )
+    data = read_toml(path)
+    base_name = data.pop("base", "paper")
+    if base_name not in SCENARIO_NAMES:
+        raise ConfigError(
+            f"expected one of {', '.join(SCENARIO_NAMES)}, got {base_name!r}",
+            field="base",
+            source=str(path),
+        )
+    data.setdefault("name", path.stem)
+    scen = _apply_overrides(SCENARIO_NAMES[base_name](), data, source=str(path))
+    return _apply_overrides(scen, overrides, source="argument") if overrides else scen
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; missing or malformed files raise :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError("file not found", source=str(path)) from None
+    except IsADirectoryError:
+        raise ConfigError("expected a TOML file, got a directory", source=str(path)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"malformed TOML ({exc})", source=str(path)) from None

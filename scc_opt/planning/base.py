@@ -1,0 +1,170 @@
+"""The planner protocol, the :class:`Plan` result and the planner registry.
+
+A planner is built once for a :class:`~scc_opt.model.Scenario` (any convex
+program is constructed at that time) and then called every closed-loop step:
+
+``plan(belief, step) -> Plan`` returns the input ``u_t`` to apply now and the
+number of subcarriers ``k_{t+1}`` for the next measurement, plus the planned
+sequences and solver diagnostics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..inference import Belief
+from ..model import NU, Scenario
+
+__all__ = ["Plan", "Planner", "PlannerOptions", "register", "planner_types", "planner_class"]
+
+#: Statuses that count as a successful plan.
+OPTIMAL_STATUSES = ("optimal", "closed_form")
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Result of one planning step.
+
+    Attributes
+    ----------
+    u : ndarray, shape (2,)
+        Input to apply now.
+    k_next : int
+        Subcarriers for the next measurement.
+    u_sequence : ndarray, shape (N, 2)
+        Planned inputs over the horizon (``u_sequence[0] == u``).
+    k_sequence : ndarray, shape (N,)
+        Planned subcarriers for the next ``N`` measurements (``k_sequence[0] == k_next``).
+    status : str
+        ``"closed_form"``, ``"optimal"``, or a non-optimal solver status; a
+        status starting with ``"fallback:"`` means ``u`` came from the
+        documented fallback.
+    objective : float
+        The planner's objective at the returned plan (NaN if unavailable).
+    solver : str
+        What produced the plan (``"closed-form"``, ``"clarabel"``, ``"cvxpy+CLARABEL"``...).
+    solve_time_s : float
+        Wall time spent in the solver call(s) proper, in seconds.
+    bound : float
+        Certified lower bound on the objective (NaN where not applicable).
+    gap : float
+        ``objective - bound`` for integer programs (NaN where not applicable).
+    nodes : int
+        Branch-and-bound nodes (0 if none).
+    """
+
+    u: np.ndarray
+    k_next: int
+    u_sequence: np.ndarray
+    k_sequence: np.ndarray
+    status: str
+    objective: float = math.nan
+    solver: str = "closed-form"
+    solve_time_s: float = 0.0
+    bound: float = math.nan
+    gap: float = math.nan
+    nodes: int = 0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        u = np.asarray(self.u, dtype=float).reshape(NU)
+        useq = np.asarray(self.u_sequence, dtype=float).reshape(-1, NU)
+        kseq = np.asarray(self.k_sequence)
+        if kseq.ndim != 1 or kseq.size < 1:
+            raise ValueError("k_sequence must be a non-empty 1-D array")
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "u_sequence", useq)
+        object.__setattr__(self, "k_sequence", kseq)
+        object.__setattr__(self, "k_next", int(self.k_next))
+
+    @property
+    def ok(self) -> bool:
+        """True when the status is optimal (or a closed form)."""
+        return self.status in OPTIMAL_STATUSES
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Base class of the planners' option dataclasses (subclass per planner)."""
+
+    @classmethod
+    def parse(cls, options: dict[str, Any], source: str | None = None):
+        """Validate a dict of options; unknown keys are errors that list the valid ones."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        for key in options:
+            if key not in names:
+                valid = ", ".join(sorted(names)) or "(none)"
+                raise ConfigError(
+                    f"unknown planner option; valid options are: {valid}",
+                    field=key,
+                    source=source,
+                )
+        try:
+            return cls(**options)
+        except ConfigError as exc:
+            raise exc.located(source) if source else exc from None
+
+
+class Planner(ABC):
+    """Base class of every planner.
+
+    Subclasses set ``type_name`` and ``Options`` and implement :meth:`plan`.
+    """
+
+    type_name: ClassVar[str] = ""
+    Options: ClassVar[type[PlannerOptions]] = PlannerOptions
+
+    def __init__(self, scenario: Scenario, options: PlannerOptions | None = None, name=None):
+        if not isinstance(scenario, Scenario):
+            raise ConfigError("expected a Scenario", field="scenario")
+        self.scenario = scenario
+        self.options = options if options is not None else self.Options()
+        self.name = name or self.type_name
+        self._rng = np.random.default_rng(0)
+
+    @property
+    def horizon(self) -> int:
+        """Planning horizon ``N`` (1 for one-step planners)."""
+        return int(getattr(self.options, "horizon", 1))
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Start a new run; ``rng`` is the planner's own random stream."""
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+
+    @abstractmethod
+    def plan(self, belief: Belief, step: int) -> Plan:
+        """Plan at closed-loop ``step`` from the current posterior ``belief``."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, options={self.options!r})"
+
+
+_REGISTRY: dict[str, type[Planner]] = {}
+
+
+def register(cls: type[Planner]) -> type[Planner]:
+    """Class decorator: make a planner available under ``cls.type_name``."""
+    _REGISTRY[cls.type_name] = cls
+    return cls
+
+
+def planner_types() -> list[str]:
+    """Names of the registered planner types."""
+    return sorted(_REGISTRY)
+
+
+def planner_class(type_name: str, source: str | None = None) -> type[Planner]:
+    if type_name not in _REGISTRY:
+        raise ConfigError(
+            f"unknown planner type {type_name!r}; expected one of {', '.join(planner_types())}",
+            field="type",
+            source=source,
+        )
+    return _REGISTRY[type_name]

@@ -1,0 +1,171 @@
+r"""The paper's one-step planner in closed form, and the baselines (SPEC 3 and 5).
+
+One-step AIF control (paper Sec. 4.2.1, the mode of the control belief):
+
+.. math::
+
+    S_u = A W A^\top + Q + Q_{goal}^{-1}, \qquad
+    u^* = (B^\top S_u^{-1} B + R_{goal})^{-1} B^\top S_u^{-1} (x^{des}_{t+1} - A m),
+
+which minimises the quadratic
+:math:`\tfrac12 \|x^{des}_{t+1} - A m - B u\|^2_{S_u^{-1}} + \tfrac12 u^\top R_{goal} u`
+(reported as the plan's objective).
+
+Sensing by the goal prior alone (paper Sec. 4.2.2):
+:math:`k^*_{t+1} = \arg\min_{k \in 1..K} \alpha k^2 + \beta \log\det R(k)`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from ..inference import Belief
+from ..model import Scenario
+from ..validation import as_int
+from .base import Plan, Planner, PlannerOptions, register
+
+__all__ = [
+    "aif_control",
+    "greedy_control",
+    "random_k",
+    "AIFPlanner",
+    "GreedyPlanner",
+    "RandomSensingPlanner",
+    "FixedKPlanner",
+]
+
+
+def aif_control(scenario: Scenario, m: np.ndarray, W: np.ndarray, step: int):
+    """Paper's one-step control ``u*`` and its quadratic objective.
+
+    Parameters
+    ----------
+    m : ndarray, shape (4,)
+        Posterior mean at ``step``.
+    W : ndarray, shape (4, 4)
+        Posterior covariance at ``step``.
+
+    Returns
+    -------
+    u : ndarray, shape (2,)
+    objective : float
+    """
+    dyn, goal = scenario.dynamics, scenario.goal
+    A, B = dyn.A, dyn.B
+    S = A @ W @ A.T + dyn.Q + np.linalg.inv(goal.Q_goal)  # S_u
+    cS = cho_factor(S)
+    r = scenario.desired(step + 1) - A @ m
+    SiB = cho_solve(cS, B)
+    H = B.T @ SiB + goal.R_goal
+    u = np.linalg.solve(H, SiB.T @ r)
+    e = r - B @ u
+    obj = 0.5 * e @ cho_solve(cS, e) + 0.5 * u @ goal.R_goal @ u
+    return u, float(obj)
+
+
+def greedy_control(scenario: Scenario, m: np.ndarray, step: int) -> np.ndarray:
+    """Greedy baseline: ``u = pinv(B) (x_des(t+1) - A m)``, shape (2,)."""
+    A, B = scenario.dynamics.A, scenario.dynamics.B
+    return np.linalg.pinv(B) @ (scenario.desired(step + 1) - A @ m)
+
+
+def random_k(scenario: Scenario, rng: np.random.Generator) -> int:
+    """Random-sensing baseline: ``clip(round(|N(0, 1/alpha)|), 1, K)``."""
+    draw = abs(rng.normal(0.0, np.sqrt(1.0 / scenario.goal.alpha)))
+    return int(np.clip(np.round(draw), 1, scenario.sensing.K))
+
+
+@dataclass(frozen=True)
+class _NoOptions(PlannerOptions):
+    pass
+
+
+@dataclass(frozen=True)
+class FixedKOptions(PlannerOptions):
+    """Options of ``fixed-k``: ``k`` (subcarriers every step, 1..K)."""
+
+    k: int = 32
+
+    def __post_init__(self):
+        object.__setattr__(self, "k", as_int("k", self.k, minimum=1))
+
+
+class _OneStep(Planner):
+    """Shared body: a control law plus a sensing rule, one step ahead."""
+
+    Options = _NoOptions
+
+    def _control(self, belief: Belief, step: int) -> tuple[np.ndarray, float]:
+        return aif_control(self.scenario, belief.mean, belief.cov, step)
+
+    def _k_next(self) -> int:
+        return self.scenario.k_star()
+
+    def plan(self, belief: Belief, step: int) -> Plan:
+        t0 = time.perf_counter()
+        u, obj = self._control(belief, step)
+        k = self._k_next()
+        dt = time.perf_counter() - t0
+        return Plan(
+            u=u,
+            k_next=k,
+            u_sequence=u[None, :],
+            k_sequence=np.array([k]),
+            status="closed_form",
+            objective=obj,
+            solver="closed-form",
+            solve_time_s=dt,
+        )
+
+
+@register
+class AIFPlanner(_OneStep):
+    """The paper's one-step AIF: closed-form ``u*`` and ``k*`` from the goal prior."""
+
+    type_name = "aif"
+
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        self._k_star = scenario.k_star()
+
+    def _k_next(self) -> int:
+        return self._k_star
+
+
+@register
+class GreedyPlanner(AIFPlanner):
+    """Greedy control toward ``x_des(t+1)`` (pseudo-inverse of B), AIF sensing."""
+
+    type_name = "greedy"
+
+    def _control(self, belief, step):
+        return greedy_control(self.scenario, belief.mean, step), float("nan")
+
+
+@register
+class RandomSensingPlanner(_OneStep):
+    """AIF control, ``k`` drawn from the sensing prior ``|N(0, 1/alpha)|`` (rounded, clipped)."""
+
+    type_name = "random-sensing"
+
+    def _k_next(self) -> int:
+        return random_k(self.scenario, self._rng)
+
+
+@register
+class FixedKPlanner(_OneStep):
+    """AIF control with a fixed number of subcarriers."""
+
+    type_name = "fixed-k"
+    Options = FixedKOptions
+
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        scenario.sensing.check_k(self.options.k, "k")
+
+    def _k_next(self) -> int:
+        return self.options.k

@@ -1,0 +1,156 @@
+r"""Closed-loop simulation: plan, act, sense, infer.
+
+Per step ``t = 0 .. T-1`` with posterior ``b_t = N(m_t, W_t)`` (``b_0 = N(x_0, W_0)``):
+
+1. ``plan = planner.plan(b_t, t)`` gives ``u_t`` and ``k_{t+1}``;
+2. ``x_{t+1} = A x_t + B u_t + w_t``; add ``J_c(x_{t+1}, u_t)`` (against ``x_des(t+1)``);
+3. ``y_{t+1} = C x_{t+1} + v_{t+1}``, ``v ~ N(0, R(k_{t+1}))``; add ``J_s(k_{t+1})``;
+4. Kalman predict/update gives ``b_{t+1}`` and its free energy.
+
+Random streams (fixed and documented): ``SeedSequence(seed).spawn(3)`` gives
+``[process, measurement, planner]``. The process stream draws all ``T x 4``
+standard normals up front (scaled by ``chol(Q)``), the measurement stream all
+``T x 2`` standard normals (scaled by ``sqrt(diag R(k))`` of the k in force),
+and the planner stream is handed to :meth:`Planner.reset`. Every planner run on
+seed ``s`` therefore meets the same disturbances (paired comparisons), and a
+run is reproducible bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .inference import Belief, predict, update
+from .model import Scenario
+from .planning.base import Planner
+
+__all__ = ["Run", "simulate", "noise_streams"]
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One closed-loop run. Arrays are indexed by step; ``T`` = steps.
+
+    Attributes
+    ----------
+    x : (T+1, 4) true states; ``means`` (T+1, 4), ``covs`` (T+1, 4, 4) beliefs.
+    y : (T, 2) measurements ``y_1..y_T``.
+    u : (T, 2) applied inputs; ``k`` (T,) subcarriers of ``y_1..y_T``.
+    control_costs, sensing_costs, vfe : (T,) per-step costs and free energy.
+    plan_times, solve_times : (T,) wall time of ``plan()`` and of its solver calls (s).
+    statuses : (T,) plan statuses; ``gaps`` (T,), ``nodes`` (T,) for integer planners.
+    """
+
+    planner: str
+    seed: int
+    x: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    k: np.ndarray
+    control_costs: np.ndarray
+    sensing_costs: np.ndarray
+    vfe: np.ndarray
+    plan_times: np.ndarray
+    solve_times: np.ndarray
+    statuses: np.ndarray
+    gaps: np.ndarray
+    nodes: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return int(self.u.shape[0])
+
+    @property
+    def control_cost(self) -> float:
+        return float(self.control_costs.sum())
+
+    @property
+    def sensing_cost(self) -> float:
+        return float(self.sensing_costs.sum())
+
+    @property
+    def total_cost(self) -> float:
+        return self.control_cost + self.sensing_cost
+
+    @property
+    def mean_subcarriers(self) -> float:
+        return float(self.k.mean())
+
+    def status_counts(self) -> dict[str, int]:
+        vals, counts = np.unique(self.statuses, return_counts=True)
+        return {str(v): int(c) for v, c in zip(vals, counts, strict=True)}
+
+
+def noise_streams(seed: int) -> tuple[np.random.Generator, ...]:
+    """``(process, measurement, planner)`` generators of a seed (see module doc)."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+
+
+def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None = None) -> Run:
+    """Run the closed loop for ``steps`` (default ``scenario.steps``) from ``seed``."""
+    if steps is None:
+        steps = scenario.steps
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+        raise ConfigError(f"expected an integer >= 1, got {steps!r}", field="steps")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError(f"expected an integer >= 0, got {seed!r}", field="seed")
+    T = int(steps)
+    dyn, sens = scenario.dynamics, scenario.sensing
+    A, B, C, Q = dyn.A, dyn.B, dyn.C, dyn.Q
+    g_proc, g_meas, g_plan = noise_streams(int(seed))
+    w = g_proc.standard_normal((T, 4)) @ np.linalg.cholesky(Q).T  # w_t ~ N(0, Q)
+    e = g_meas.standard_normal((T, 2))
+    planner.reset(g_plan)
+
+    x = np.empty((T + 1, 4))
+    means = np.empty((T + 1, 4))
+    covs = np.empty((T + 1, 4, 4))
+    ys = np.empty((T, 2))
+    us = np.empty((T, 2))
+    ks = np.empty(T, dtype=int)
+    jc, js, vfe = np.empty(T), np.empty(T), np.empty(T)
+    t_plan, t_solve, gaps = np.empty(T), np.empty(T), np.empty(T)
+    nodes = np.zeros(T, dtype=int)
+    statuses = np.empty(T, dtype=object)
+
+    x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
+    for t in range(T):
+        belief = Belief(means[t], covs[t])
+        t0 = time.perf_counter()
+        plan = planner.plan(belief, t)
+        t_plan[t] = time.perf_counter() - t0
+        u, k = plan.u, plan.k_next
+        sens.check_k(k, f"k_next (planner {planner.name}, step {t})")
+        x[t + 1] = A @ x[t] + B @ u + w[t]
+        jc[t] = scenario.control_cost(x[t + 1], u, t + 1)
+        js[t] = float(scenario.sensing_cost(k))
+        ys[t] = C @ x[t + 1] + sens.R_chol_diag(k) * e[t]
+        m_pred, W_pred = predict(means[t], covs[t], A, B, u, Q)
+        means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, sens.R(k), ys[t])
+        us[t], ks[t] = u, k
+        t_solve[t], gaps[t], nodes[t] = plan.solve_time_s, plan.gap, plan.nodes
+        statuses[t] = plan.status
+    return Run(
+        planner=planner.name,
+        seed=int(seed),
+        x=x,
+        means=means,
+        covs=covs,
+        y=ys,
+        u=us,
+        k=ks,
+        control_costs=jc,
+        sensing_costs=js,
+        vfe=vfe,
+        plan_times=t_plan,
+        solve_times=t_solve,
+        statuses=statuses.astype(str),
+        gaps=gaps,
+        nodes=nodes,
+    )

@@ -1,0 +1,25 @@
+import numpy as np
+import pytest
+
+from scc_opt import Scenario
+
+
+@pytest.fixture
+def paper():
+    return Scenario.paper()
+
+
+def random_spd(rng: np.random.Generator, n: int, scale: float = 1.0, cond: float = 1e3):
+    """A random SPD matrix with eigenvalues in [scale/cond, scale]."""
+    Qm, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    lam = scale * np.exp(rng.uniform(np.log(1.0 / cond), 0.0, n))
+    M = Qm @ np.diag(lam) @ Qm.T
+    return 0.5 * (M + M.T)
+
+
+def random_belief(rng: np.random.Generator, scenario: Scenario, step: int):
+    """A random belief near the desired trajectory at ``step``."""
+    from scc_opt import Belief
+
+    m = scenario.desired(step) + rng.normal(0, [3.0, 0.1, 1.0, 0.05])
+    return Belief(m, random_spd(rng, 4, scale=rng.uniform(1e-3, 1.0)))

@@ -1,0 +1,153 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from scc_opt import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args):
+    return cli.main([str(a) for a in args])
+
+
+def test_smoke_experiment_end_to_end(tmp_path):
+    out = tmp_path / "smoke"
+    assert run_cli("run", ROOT / "experiments" / "smoke.toml", "--out", out) == 0
+    for f in (
+        "summary.json",
+        "runs.csv",
+        "report.md",
+        "trajectory.png",
+        "subcarriers.png",
+        "cumulative_costs.png",
+        "alpha_tradeoff.png",
+    ):
+        assert (out / f).is_file(), f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["experiment"] == "smoke" and s["scenario"] == "paper"
+    assert s["seeds"] == [0, 1] and s["steps"] == 30
+    assert len(s["rows"]) == 4
+    row = s["rows"][0]
+    assert {
+        "planner",
+        "params",
+        "control_cost",
+        "sensing_cost",
+        "total_cost",
+        "mean_subcarriers",
+        "plan_time_ms",
+        "status_counts",
+    } <= set(row)
+    assert set(row["params"]) >= {"alpha", "horizon"}
+    lo, hi = row["control_cost"]["ci95"]
+    assert lo <= row["control_cost"]["mean"] <= hi
+    assert sum(row["status_counts"].values()) == 2 * 30
+    lines = (out / "runs.csv").read_text().strip().splitlines()
+    assert len(lines) == 1 + 4 * 2
+    report = (out / "report.md").read_text()
+    assert "Against the paper" in report and "Known discrepancies" in report
+    assert not list(tmp_path.glob(".*tmp-*"))
+
+
+def test_numbers_do_not_depend_on_worker_count(tmp_path):
+    a, b = tmp_path / "w1", tmp_path / "w2"
+    assert run_cli("run", "smoke", "--out", a, "--workers", 1, "--no-figures") == 0
+    assert run_cli("run", "smoke", "--out", b, "--workers", 2, "--no-figures") == 0
+    sa = json.loads((a / "summary.json").read_text())
+    sb = json.loads((b / "summary.json").read_text())
+    for ra, rb in zip(sa["rows"], sb["rows"], strict=True):
+        for m in ("control_cost", "sensing_cost", "total_cost"):
+            assert ra[m] == rb[m]
+    ca = [line.split(",")[:7] for line in (a / "runs.csv").read_text().splitlines()]
+    cb = [line.split(",")[:7] for line in (b / "runs.csv").read_text().splitlines()]
+    assert ca == cb
+
+
+def _write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BAD_CASES = {
+    "missing file": (None, "file not found|no such experiment"),
+    "malformed": ('planners = ["greedy"\n', "malformed TOML"),
+    "unknown planner": ('planners = ["gredy"]\n', "no such planner"),
+    "unknown key": ('planners = ["greedy"]\nseedz = 3\n', "field 'seedz'"),
+    "wrong type": ('planners = ["greedy"]\nseeds = "many"\n', "field 'seeds'"),
+    "non-PD": (
+        'planners = ["greedy"]\n[scenario_overrides]\nQ = [1, 1, -1, 1]\n',
+        "field 'Q'.*positive-definite",
+    ),
+    "alpha <= 0": ('planners = ["greedy"]\n[sweep]\nalpha = [1e-3, 0.0]\n', "field 'sweep.alpha'"),
+    "steps < 1": ('planners = ["greedy"]\nsteps = 0\n', "field 'steps'"),
+    "bad sweep key": ('planners = ["greedy"]\n[sweep]\nhorizn = [1, 2]\n', "field 'sweep.horizn'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_experiment_input(tmp_path, capsys, case):
+    text, pattern = BAD_CASES[case]
+    path = tmp_path / "nope.toml" if text is None else _write(tmp_path, "bad.toml", text)
+    out = tmp_path / "out"
+    assert run_cli("run", path, "--out", out) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("scc-opt: error: ")
+    assert str(path) in err
+    import re
+
+    assert re.search(pattern, err), err
+    assert not out.exists()
+
+
+def test_bad_planner_file_k_out_of_range(tmp_path, capsys):
+    pl = _write(tmp_path, "fk.toml", 'type = "fixed-k"\nk = 0\n')
+    exp = _write(tmp_path, "e.toml", f'planners = ["{pl}"]\nseeds = 1\nsteps = 2\n')
+    assert run_cli("run", exp, "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "field 'k'" in err and str(pl) in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_planner_option_is_not_ignored(tmp_path, capsys):
+    pl = _write(tmp_path, "a.toml", 'type = "aif"\nhorizon = 3\n')
+    exp = _write(tmp_path, "e.toml", f'planners = ["{pl}"]\n')
+    assert run_cli("run", exp, "--out", tmp_path / "out") == 2
+    assert "field 'horizon'" in capsys.readouterr().err
+
+
+def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
+    bad = _write(tmp_path, "bad.toml", 'planners = ["greedy"]\n[scenario_overrides]\nalpha = -1\n')
+    p = subprocess.run(
+        [sys.executable, "-m", "scc_opt", "run", str(bad), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and "field 'alpha'" in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch, capsys):
+    import scc_opt.report as report
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "_write_csv", boom)  # interrupted after summary.json
+    out = tmp_path / "out"
+    assert run_cli("run", "smoke", "--out", out, "--no-figures") == 130
+    assert not out.exists()
+    assert not list(tmp_path.iterdir())  # no temporary folder left either
+    assert "interrupted" in capsys.readouterr().err
+
+
+def test_list_shows_shipped_configs(capsys):
+    assert run_cli("list") == 0
+    out = capsys.readouterr().out
+    for name in ("aif-one-step", "greedy", "random-sensing", "paper-table", "smoke"):
+        assert name in out

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+from scc_opt import Belief, ConfigError, free_energy, gaussian_vfe, predict, update
+from scc_opt.inference import posterior_covariance
+
+from .conftest import random_spd
+
+
+@pytest.mark.parametrize("k", [1, 10, 32, 64])
+def test_covariance_converges_to_dare(paper, k):
+    d, s = paper.dynamics, paper.sensing
+    A, C, Q, R = d.A, d.C, d.Q, s.R(k)
+    W = np.eye(4)
+    m = np.zeros(4)
+    for _ in range(3000):
+        mp, Wp = predict(m, W, A, d.B, np.zeros(2), Q)
+        m, W, _ = update(mp, Wp, C, R, C @ mp)
+    P_prior = solve_discrete_are(A.T, C.T, Q, R)  # steady-state prior covariance
+    P_post = P_prior - P_prior @ C.T @ np.linalg.solve(C @ P_prior @ C.T + R, C @ P_prior)
+    np.testing.assert_allclose(W, P_post, rtol=1e-8, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(W) > 0)
+
+
+def test_joseph_update_equals_information_form(paper):
+    rng = np.random.default_rng(1)
+    d, s = paper.dynamics, paper.sensing
+    for _ in range(20):
+        Wp = random_spd(rng, 4)
+        mp = rng.standard_normal(4)
+        y = rng.standard_normal(2)
+        R = s.R(int(rng.integers(1, 65)))
+        m, W, _ = update(mp, Wp, d.C, R, y)
+        W_info = posterior_covariance(Wp, d.C, R)
+        m_info = W_info @ (d.C.T @ np.linalg.solve(R, y) + np.linalg.solve(Wp, mp))
+        np.testing.assert_allclose(W, W_info, rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(m, m_info, rtol=1e-8, atol=1e-10)
+        np.testing.assert_array_equal(W, W.T)
+
+
+def test_vfe_is_minimised_by_the_posterior(paper):
+    rng = np.random.default_rng(2)
+    d, s = paper.dynamics, paper.sensing
+    for _ in range(10):
+        Wp = random_spd(rng, 4)
+        mp = rng.standard_normal(4)
+        y = d.C @ mp + rng.standard_normal(2)
+        R = s.R(16)
+        m, W, F = update(mp, Wp, d.C, R, y)
+        np.testing.assert_allclose(F, gaussian_vfe(mp, Wp, d.C, R, y), rtol=1e-10)
+        np.testing.assert_allclose(free_energy(m, W, mp, Wp, d.C, R, y), F, rtol=1e-9)
+        for _ in range(10):
+            dm = 0.1 * rng.standard_normal(4)
+            L = np.eye(4) + 0.1 * rng.standard_normal((4, 4))
+            assert free_energy(m + dm, W, mp, Wp, d.C, R, y) > F
+            assert free_energy(m, L @ W @ L.T, mp, Wp, d.C, R, y) > F - 1e-12
+
+
+def test_belief_validates_shapes():
+    with pytest.raises(ConfigError, match="belief"):
+        Belief(np.zeros(4), np.eye(3))
+    with pytest.raises(ConfigError, match="finite"):
+        Belief(np.array([0, 0, np.nan, 0]), np.eye(4))
