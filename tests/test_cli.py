@@ -151,3 +151,21 @@ def test_list_shows_shipped_configs(capsys):
     out = capsys.readouterr().out
     for name in ("aif-one-step", "greedy", "random-sensing", "paper-table", "smoke"):
         assert name in out
+
+
+def test_bench_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert run_cli("bench", "--planners", "aif-one-step", "efe-n5", "--steps", 5, "--out", out) == 0
+    doc = json.loads(out.read_text())
+    names = [r["planner"] for r in doc["rows"]]
+    assert names == ["aif-one-step", "efe-n5", "efe-n5[cvxpy]"]  # efe: both backends
+    for r in doc["rows"]:
+        assert r["steps_measured"] == 4
+        assert r["plan_ms"]["median"] >= r["solve_ms"]["median"] >= 0
+    assert "plan/solve" in capsys.readouterr().out
+
+
+def test_bench_rejects_bad_arguments(tmp_path, capsys):
+    assert run_cli("bench", "--steps", 1, "--out", tmp_path / "b.json") == 2
+    assert "field '--steps'" in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()

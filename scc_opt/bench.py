@@ -1,0 +1,152 @@
+"""``scc-opt bench``: per-step plan latency of planners in the closed loop.
+
+Each planner runs ``repeat`` closed-loop runs of ``steps`` steps on the paper
+scenario (seeds 0..repeat-1). Per step we record the wall time of
+``planner.plan()`` and the time spent inside the solver calls proper
+(``Plan.solve_time_s``, timed around ``solver.solve()`` by the planner
+itself, never Clarabel's self-reported ``solve_time``), and for the Clarabel
+fast path the time of the data ``update()`` call. Reported: medians and p95
+in milliseconds, ``overhead = plan - solve``, and the ratio
+``plan / solve`` of the medians. ``efe`` planners are measured with both
+backends. Timings are measurements, not assertions: nothing here fails on a
+slow machine.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .model import Scenario
+from .planning.config import PlannerSpec, config_dirs, load_planner_spec
+from .simulation import simulate
+
+__all__ = ["bench_planner", "run_bench", "shipped_planner_names"]
+
+
+def shipped_planner_names() -> list[str]:
+    names: list[str] = []
+    for d in config_dirs("planners"):
+        if d.is_dir():
+            names += [f.stem for f in sorted(d.glob("*.toml")) if f.stem not in names]
+    return names
+
+
+def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int) -> dict:
+    """Latency statistics of one planner spec (see module doc)."""
+    planner = spec.build(scenario)
+    plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
+    orig = planner.plan
+    run_upd: list[float] = []
+
+    def timed(belief, step):
+        p = orig(belief, step)
+        run_upd.append(p.info.get("update_time_s", 0.0))
+        return p
+
+    planner.plan = timed
+    for seed in range(repeat):
+        run_upd.clear()
+        run = simulate(scenario, planner, seed=seed, steps=steps)
+        # the first step of a run includes the solver's setup: leave it out
+        plan_t.append(run.plan_times[1:])
+        solve_t.append(run.solve_times[1:])
+        upd_t.append(np.array(run_upd[1:]))
+        nodes.append(run.nodes[1:])
+        gaps.append(run.gaps[1:])
+    plan_ms = np.concatenate(plan_t) * 1e3
+    solve_ms = np.concatenate(solve_t) * 1e3
+    upd_ms = np.concatenate(upd_t) * 1e3
+    over_ms = plan_ms - solve_ms
+    med = lambda a: float(np.median(a))  # noqa: E731
+    out = {
+        "planner": spec.name,
+        "type": spec.type,
+        "backend": spec.options.get("backend", "clarabel") if spec.type == "efe" else "n/a",
+        "horizon": int(spec.options.get("horizon", 1)),
+        "steps_measured": int(plan_ms.size),
+        "plan_ms": {"median": med(plan_ms), "p95": float(np.percentile(plan_ms, 95))},
+        "solve_ms": {"median": med(solve_ms), "p95": float(np.percentile(solve_ms, 95))},
+        "update_ms": {"median": med(upd_ms)},
+        "overhead_ms": {"median": med(over_ms), "p95": float(np.percentile(over_ms, 95))},
+        "plan_over_solve": med(plan_ms) / med(solve_ms) if med(solve_ms) > 0 else None,
+    }
+    nd = np.concatenate(nodes)
+    if nd.any():
+        g = np.concatenate(gaps)
+        out["nodes"] = {"median": med(nd), "max": int(nd.max())}
+        out["gap"] = {"median": float(np.nanmedian(g)), "max": float(np.nanmax(g))}
+    return out
+
+
+def _specs(names: list[str] | None) -> list[PlannerSpec]:
+    specs = []
+    for n in names or shipped_planner_names():
+        spec = load_planner_spec(n)
+        if spec.type == "efe" and "backend" not in spec.options:
+            specs.append(spec)
+            other = PlannerSpec(
+                f"{spec.name}[cvxpy]",
+                spec.type,
+                {**spec.options, "backend": "cvxpy"},
+                spec.description,
+                spec.source,
+            )
+            specs.append(other)
+        else:
+            specs.append(spec)
+    return specs
+
+
+def run_bench(
+    planners: list[str] | None = None,
+    steps: int = 200,
+    repeat: int = 1,
+    out: str | None = None,
+    stream=sys.stdout,
+) -> int:
+    """Benchmark planners on the paper scenario; print a table and write JSON."""
+    if steps < 2:
+        raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
+    if repeat < 1:
+        raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
+    specs = _specs(planners)
+    scenario = Scenario.paper()
+    rows = []
+    print(
+        f"{'planner':<28} {'plan med':>9} {'p95':>8} {'solve med':>9} {'update':>8}"
+        f" {'overhead':>8} {'plan/solve':>10}  [ms]",
+        file=stream,
+    )
+    for spec in specs:
+        r = bench_planner(spec, scenario, steps, repeat)
+        rows.append(r)
+        ratio = f"{r['plan_over_solve']:.2f}" if r["plan_over_solve"] else "n/a"
+        extra = ""
+        if "nodes" in r:
+            extra = f"  nodes med {r['nodes']['median']:.0f} gap max {r['gap']['max']:.2e}"
+        print(
+            f"{r['planner']:<28} {r['plan_ms']['median']:>9.4f} {r['plan_ms']['p95']:>8.4f}"
+            f" {r['solve_ms']['median']:>9.4f} {r['update_ms']['median']:>8.4f}"
+            f" {r['overhead_ms']['median']:>8.4f} {ratio:>10}{extra}",
+            file=stream,
+        )
+    doc = {
+        "scenario": scenario.name,
+        "steps": steps,
+        "repeat": repeat,
+        "machine": {"python": platform.python_version(), "processor": platform.machine()},
+        "rows": rows,
+    }
+    path = Path(out) if out else Path("results") / "bench.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    tmp.replace(path)
+    print(f"wrote {path}", file=stream)
+    return 0

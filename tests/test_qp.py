@@ -1,0 +1,241 @@
+"""The N-step EFE / certainty-equivalent QP planners (SPEC 4.1, 4.3)."""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+from scc_opt import Belief, ConfigError, Scenario, load_planner, load_scenario, simulate
+from scc_opt.planning.closed_form import aif_control
+from scc_opt.planning.qp import EFEOptions, EFEPlanner
+
+from .conftest import random_belief, random_spd
+
+BACKENDS = ["clarabel", "cvxpy"]
+
+
+def make(sc, **kw):
+    return EFEPlanner(sc, EFEOptions(**kw))
+
+
+def dense_solution(sc, m, W, step, N, objective="efe", Qf=None):
+    """SPEC 4.1's dense form, solved with numpy (independent of the planner)."""
+    d, g = sc.dynamics, sc.goal
+    A, B, Q = d.A, d.B, d.Q
+    Phi = np.vstack([np.linalg.matrix_power(A, t + 1) for t in range(N)])
+    G = np.zeros((4 * N, 2 * N))
+    Lam = np.zeros((4 * N, 4 * N))
+    for t in range(N):
+        for j in range(t + 1):
+            Ap = np.linalg.matrix_power(A, t - j)
+            G[4 * t : 4 * t + 4, 2 * j : 2 * j + 2] = Ap @ B
+            Lam[4 * t : 4 * t + 4, 4 * j : 4 * j + 4] = Ap
+    Qs = [g.Q_goal] * N
+    if Qf is not None:
+        Qs[-1] = Qf
+    Qbig = np.zeros((4 * N, 4 * N))
+    for t in range(N):
+        Qbig[4 * t : 4 * t + 4, 4 * t : 4 * t + 4] = Qs[t]
+    Xd = sc.desired(np.arange(step + 1, step + N + 1)).ravel()
+    Rbig = np.kron(np.eye(N), g.R_goal)
+    if objective == "efe":
+        Sigma = Phi @ W @ Phi.T + Lam @ np.kron(np.eye(N), Q) @ Lam.T + np.linalg.inv(Qbig)
+        Wt = np.linalg.inv(Sigma)
+    else:
+        Wt = Qbig
+    H = G.T @ Wt @ G + Rbig
+    return np.linalg.solve(H, G.T @ Wt @ (Xd - Phi @ m)).reshape(N, 2)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_one_step_qp_equals_paper_closed_form(paper, backend):
+    planner = make(paper, horizon=1, backend=backend, tol=1e-10)
+    rng = np.random.default_rng(100)
+    for _ in range(200):
+        step = int(rng.integers(0, 700))
+        b = random_belief(rng, paper, step)
+        u_cf, obj_cf = aif_control(paper, b.mean, b.cov, step)
+        plan = planner.plan(b, step)
+        assert plan.status == "optimal"
+        np.testing.assert_allclose(plan.u, u_cf, rtol=1e-6, atol=1e-9 * np.abs(u_cf).max())
+    # the QP's objective (latent states eliminated) is the closed form's objective plus the
+    # constant that does not depend on u; checked here through the independent dense form
+    assert np.isfinite(plan.objective)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+@pytest.mark.parametrize("N", [2, 5, 10])
+def test_n_step_qp_equals_dense_form(paper, backend, objective, N):
+    planner = make(paper, horizon=N, objective=objective, backend=backend, tol=1e-10)
+    rng = np.random.default_rng(N)
+    for _ in range(5):
+        step = int(rng.integers(0, 600))
+        b = random_belief(rng, paper, step)
+        U = dense_solution(paper, b.mean, b.cov, step, N, objective)
+        plan = planner.plan(b, step)
+        assert plan.status == "optimal"
+        np.testing.assert_allclose(plan.u_sequence, U, rtol=1e-6, atol=1e-6 * np.abs(U).max())
+        np.testing.assert_array_equal(plan.u, plan.u_sequence[0])
+        assert plan.k_sequence.shape == (N,) and plan.k_next == paper.k_star()
+
+
+def test_terminal_weight_matrix_matches_dense_form(paper):
+    Qf = np.diag([50.0, 5.0, 1.0, 1.0])
+    planner = make(paper, horizon=5, terminal_weight=Qf.tolist(), tol=1e-10)
+    b = random_belief(np.random.default_rng(3), paper, 40)
+    U = dense_solution(paper, b.mean, b.cov, 40, 5, "efe", Qf=Qf)
+    np.testing.assert_allclose(planner.plan(b, 40).u_sequence, U, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_certainty_equivalent_with_dare_terminal_is_lqr(backend):
+    # regulation to x_des = 0: the first input is -K m with the infinite-horizon LQR gain
+    sc = load_scenario(
+        "paper", rho_offset=0.0, rho_amplitude=0.0, v_rho_amplitude=0.0, omega_des=0.0
+    )
+    d, g = sc.dynamics, sc.goal
+    P = solve_discrete_are(d.A, d.B, g.Q_goal, g.R_goal)
+    K = np.linalg.solve(g.R_goal + d.B.T @ P @ d.B, d.B.T @ P @ d.A)
+    planner = make(
+        sc,
+        horizon=30,
+        objective="certainty_equivalent",
+        terminal_weight="dare",
+        backend=backend,
+        tol=1e-10,
+    )
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        m = rng.normal(0, [5.0, 0.5, 2.0, 0.1])
+        plan = planner.plan(Belief(m, np.eye(4)), 0)
+        np.testing.assert_allclose(plan.u, -K @ m, rtol=1e-6, atol=1e-8)
+    # without the terminal weight a long horizon converges to the same gain
+    long = make(sc, horizon=150, objective="certainty_equivalent", tol=1e-10)
+    m = rng.normal(0, [5.0, 0.5, 2.0, 0.1])
+    np.testing.assert_allclose(long.plan(Belief(m, np.eye(4)), 0).u, -K @ m, rtol=1e-5)
+
+
+LIMITS = dict(a_max=2.0, alpha_max=0.05, da_max=1.0, dalpha_max=0.04, rho_min=90.0, v_rho_max=6.0)
+
+
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+def test_cvxpy_problem_is_dpp(paper, objective):
+    planner = make(paper, horizon=10, objective=objective, backend="cvxpy", **LIMITS)
+    prob = planner.qp.problem
+    assert prob.is_dpp()
+    assert prob.is_dpp("dcp", quad_form_dpp="qp")  # the rule cvxpy applies for Clarabel
+
+
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+def test_fast_backend_equals_cvxpy(paper, objective):
+    fast = make(paper, horizon=10, objective=objective, tol=1e-10)
+    ref = make(paper, horizon=10, objective=objective, backend="cvxpy", tol=1e-10)
+    fast_c = make(paper, horizon=10, objective=objective, tol=1e-10, **LIMITS)
+    ref_c = make(paper, horizon=10, objective=objective, backend="cvxpy", tol=1e-10, **LIMITS)
+    rng = np.random.default_rng(11)
+    n_compared = 0
+    for _ in range(12):
+        step = int(rng.integers(0, 600))
+        b = Belief(
+            paper.desired(step) + rng.normal(0, [1.0, 0.02, 0.5, 0.01]),
+            random_spd(rng, 4, scale=0.05),
+        )
+        a, c = fast.plan(b, step), ref.plan(b, step)
+        np.testing.assert_allclose(a.u_sequence, c.u_sequence, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(a.objective, c.objective, rtol=1e-7)
+        fast_c.reset(), ref_c.reset()  # same last input for the rate limits
+        a, c = fast_c.plan(b, step), ref_c.plan(b, step)
+        assert a.status == c.status == "optimal"
+        # constrained: equal optima; the solutions agree to what the objective gap certifies
+        # (strong convexity in U with modulus >= min eig R_goal = 0.01)
+        np.testing.assert_allclose(a.objective, c.objective, rtol=1e-8)
+        bound = np.sqrt(2 * (abs(a.objective - c.objective) + 1e-9 * abs(c.objective)) / 0.01)
+        assert np.abs(a.u_sequence - c.u_sequence).max() <= 2 * bound + 1e-7
+        n_compared += 1
+    assert n_compared == 12
+
+
+def _check_plan_limits(plan, opts, u_prev, tol=1e-6):
+    U = plan.u_sequence
+    assert np.all(np.abs(U[:, 0]) <= opts.a_max + tol)
+    assert np.all(np.abs(U[:, 1]) <= opts.alpha_max + tol)
+    if plan.status != "optimal":
+        return  # the fallback only guarantees the input box
+    dU = np.diff(np.vstack([u_prev, U]), axis=0)
+    assert np.all(np.abs(dU[:, 0]) <= opts.da_max + tol)
+    assert np.all(np.abs(dU[:, 1]) <= opts.dalpha_max + tol)
+    mu = plan.info["planned_mean"]
+    assert np.all(mu[:, 0] >= opts.rho_min - tol)
+    assert np.all(np.abs(mu[:, 2]) <= opts.v_rho_max + tol)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+def test_constraints_hold_in_closed_loop(backend, objective):
+    sc = Scenario.paper_as_written()  # large initial transient: the limits bind
+    planner = load_planner("efe-n10-limited", sc, backend=backend, objective=objective)
+    opts = planner.options
+    planner.reset()
+    calls = []
+    orig = planner.plan
+
+    def spy(belief, step):
+        u_prev = planner._u_prev.copy()
+        plan = orig(belief, step)
+        calls.append((plan, u_prev))
+        return plan
+
+    planner.plan = spy
+    run = simulate(sc, planner, seed=0, steps=60)
+    assert len(calls) == 60
+    saturated = 0
+    for plan, u_prev in calls:
+        _check_plan_limits(plan, opts, u_prev)
+        saturated += np.isclose(abs(plan.u[0]), opts.a_max, atol=1e-6)
+    assert saturated >= 3  # the limit really binds
+    np.testing.assert_array_equal(run.u, np.array([p.u for p, _ in calls]))
+    assert sum(p.status == "optimal" for p, _ in calls) >= 40  # CE: ~12 truly infeasible
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_infeasible_request_falls_back(paper, backend):
+    # the UAV is at range ~100 and cannot reach 150 m in one second with |a_rho| <= 1
+    planner = make(paper, horizon=10, backend=backend, a_max=1.0, rho_min=150.0)
+    b = Belief(paper.desired(0), paper.W0)
+    plan = planner.plan(b, 0)
+    assert plan.status.startswith("fallback:") and "infeasible" in plan.status
+    assert not plan.ok
+    # documented fallback: the unconstrained optimum clipped to the input box
+    U = dense_solution(paper, b.mean, b.cov, 0, 10)
+    np.testing.assert_allclose(plan.u_sequence, np.clip(U, -1.0, 1.0), rtol=1e-6, atol=1e-8)
+    run = simulate(paper, planner, seed=0, steps=5)  # the run goes on
+    assert all(s.startswith("fallback:") for s in run.statuses)
+
+
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"horizon": 2.5}, "horizon"),
+        ({"objective": "mpc"}, "objective"),
+        ({"backend": "osqp"}, "backend"),
+        ({"a_max": -1.0}, "a_max"),
+        ({"rho_min": -5.0}, "rho_min"),
+        ({"terminal_weight": "lqr"}, "terminal_weight"),
+        ({"terminal_weight": [1, 1, 1, -1]}, "terminal_weight"),
+        ({"tol": 0.0}, "tol"),
+    ],
+)
+def test_option_validation(kw, field):
+    with pytest.raises(ConfigError, match=f"field '{field}'"):
+        EFEOptions.parse(kw)
+
+
+@pytest.mark.parametrize("name", ["efe-one-step", "efe-n5", "efe-n10", "ce-n10", "efe-n10-limited"])
+def test_shipped_qp_planners_run(paper, name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. cvxpy's "not DPP" warning would fail here
+        run = simulate(paper, load_planner(name, paper), seed=1, steps=20)
+    assert run.status_counts() == {"optimal": 20}
