@@ -49,6 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import solve_discrete_are
 
+from ..errors import ConfigError
 from ..inference import Belief
 from ..model import NU, NX, Scenario
 from ..validation import as_choice, as_int, as_pd_matrix, as_positive
@@ -90,6 +91,20 @@ class EFEOptions(PlannerOptions):
     rho_min [m] : minimum planned range; v_rho_max [m/s] : maximum planned |v_rho|
     tol : Clarabel's tol_gap_abs = tol_gap_rel = tol_feas (default 1e-8, its own default)
     max_iter : Clarabel's iteration limit (default 100)
+    sensing : ``"goal-prior"`` (the paper's rule, default) | ``"coupled"`` (SPEC 4.2)
+    formulation : ``"separate"`` (default) | ``"one-hot"``: with the goal-prior rule, pose
+        the joint (u, k) step as one program over u and one-hot z_tau over k (needs
+        ``backend = "cvxpy"``); its simplex relaxation is exact and solved by Clarabel,
+        ``integer = "exact"`` solves the integer form with ``mip_solver``.
+    integer : ``"exact"`` | ``"round"`` | ``"relaxed"`` (default ``"round"``)
+    mip_solver : cvxpy name of a mixed-integer QP solver for the one-hot integer form
+        (default ``"SCIP"``, from the ``pyscipopt`` package)
+    k_min, k_max : per-step subcarrier bounds (default 1 and K)
+    budget : total subcarriers over the planned N measurements (coupled or one-hot only)
+    bound : ``"riccati"`` (default) | ``"clarabel"``: how the coupled program's relaxations
+        are solved (see :class:`~scc_opt.planning.sensing.CoupledSensing`)
+    node_limit, time_limit_s : branch-and-bound limits of ``integer = "exact"``
+    sensing_tol : optimality tolerance of the integer search (absolute and relative)
     """
 
     horizon: int = 10
@@ -104,9 +119,30 @@ class EFEOptions(PlannerOptions):
     v_rho_max: float | None = None
     tol: float = 1e-8
     max_iter: int = 100
+    sensing: str = "goal-prior"
+    formulation: str = "separate"
+    integer: str = "round"
+    mip_solver: str = "SCIP"
+    k_min: int = 1
+    k_max: int | None = None
+    budget: int | None = None
+    bound: str = "riccati"
+    node_limit: int = 200
+    time_limit_s: float = 5.0
+    sensing_tol: float = 1e-7
 
     def __post_init__(self):
         s = object.__setattr__
+        s(self, "sensing", as_choice("sensing", self.sensing, ("goal-prior", "coupled")))
+        s(self, "formulation", as_choice("formulation", self.formulation, ("separate", "one-hot")))
+        s(self, "integer", as_choice("integer", self.integer, ("exact", "round", "relaxed")))
+        if not isinstance(self.mip_solver, str):
+            raise ConfigError(f"expected a solver name, got {self.mip_solver!r}", "mip_solver")
+        s(self, "k_min", as_int("k_min", self.k_min, minimum=1))
+        if self.k_max is not None:
+            s(self, "k_max", as_int("k_max", self.k_max, minimum=self.k_min))
+        if self.budget is not None:
+            s(self, "budget", as_int("budget", self.budget, minimum=1))
         s(self, "horizon", as_int("horizon", self.horizon, minimum=1, maximum=500))
         s(
             self,
@@ -151,6 +187,7 @@ class QPSolution:
     solve_time_s: float
     iterations: int
     update_time_s: float = 0.0
+    k: np.ndarray | None = None  # (N,) subcarriers when the program also chose k (one-hot)
 
 
 # --------------------------------------------------------------------------------------------
@@ -436,7 +473,7 @@ class CvxpyQP:
     (state bounds of ``certainty_equivalent``) and the last input (rate limits).
     """
 
-    def __init__(self, data: _Data):
+    def __init__(self, data: _Data, onehot=None):
         d = self.d = data
         N, opts = d.N, d.opts
         self.m = cp.Parameter(NX, name="m")
@@ -489,13 +526,29 @@ class CvxpyQP:
                 cons.append(mu[0] >= opts.rho_min)
             if opts.v_rho_max is not None:
                 cons.append(cp.abs(mu[2]) <= opts.v_rho_max)
+        self.Z = None
+        if onehot is not None:  # joint (u, k): one-hot z_tau over k = k_min..k_max
+            kvals, costs, budget, integer = onehot
+            self.kvals = kvals
+            self.Z = Z = cp.Variable((N, kvals.size), name="z", boolean=integer)
+            cost += cp.sum(Z @ costs)  # sum_tau J_s(k_tau) = sum_tau c' z_tau
+            cons.append(cp.sum(Z, axis=1) == 1)
+            if not integer:
+                cons.append(Z >= 0)  # relaxation: the simplex (exact for a linear cost)
+            if budget is not None:
+                cons.append(cp.sum(Z @ kvals) <= budget)
         self.problem = cp.Problem(cp.Minimize(cost), cons)
-        self.solver_opts = {
-            "tol_gap_abs": opts.tol,
-            "tol_gap_rel": opts.tol,
-            "tol_feas": opts.tol,
-            "max_iter": opts.max_iter,
-        }
+        self.mip = onehot is not None and onehot[3]
+        if self.mip:
+            self.solver, self.solver_opts = opts.mip_solver, {}
+        else:
+            self.solver = cp.CLARABEL
+            self.solver_opts = {
+                "tol_gap_abs": opts.tol,
+                "tol_gap_rel": opts.tol,
+                "tol_feas": opts.tol,
+                "max_iter": opts.max_iter,
+            }
 
     def solve(self, m, W, xd, u_prev) -> QPSolution:
         d = self.d
@@ -508,7 +561,7 @@ class CvxpyQP:
             self.L.value = np.linalg.cholesky(W)
         t0 = time.perf_counter()
         try:
-            self.problem.solve(solver=cp.CLARABEL, **self.solver_opts)
+            self.problem.solve(solver=self.solver, **self.solver_opts)
             status = self.problem.status
         except cp.error.SolverError as exc:
             status = f"solver_error: {exc}"
@@ -521,7 +574,10 @@ class CvxpyQP:
             U = np.array(self.U.value)
             obj = float(self.problem.value)
         means = np.einsum("tij,j->ti", d.Phi, m) + np.einsum("tij,j->ti", d.Gm, U.ravel())
-        return QPSolution(U, means, status, obj, dt, 0)
+        k = None
+        if self.Z is not None and self.Z.value is not None:
+            k = self.kvals[np.argmax(self.Z.value, axis=1)]
+        return QPSolution(U, means, status, obj, dt, 0, 0.0, k)
 
 
 def build_qp(scenario: Scenario, opts: EFEOptions) -> ClarabelQP | CvxpyQP:
@@ -538,12 +594,76 @@ class EFEPlanner(Planner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
-        self.qp = build_qp(scenario, self.options)
+        o = self.options
+        K = scenario.sensing.K
+        self.k_max = K if o.k_max is None else o.k_max
+        if self.k_max > K or o.k_min > self.k_max:
+            raise ConfigError(
+                f"expected 1 <= k_min <= k_max <= K = {K}, got k_min = {o.k_min},"
+                f" k_max = {self.k_max}",
+                field="k_max",
+            )
+        kvals = np.arange(o.k_min, self.k_max + 1)
+        if o.budget is not None:
+            if o.sensing == "goal-prior" and o.formulation != "one-hot":
+                raise ConfigError(
+                    "a budget needs sensing = 'coupled' or formulation = 'one-hot'"
+                    " (the goal-prior rule alone cannot share a budget)",
+                    "budget",
+                )
+            if o.budget < o.k_min * o.horizon:
+                raise ConfigError(
+                    f"infeasible budget: {o.budget} < k_min * horizon = {o.k_min * o.horizon}",
+                    field="budget",
+                )
+        data = _Data(scenario, o)
+        if o.formulation == "one-hot":
+            if o.sensing != "goal-prior":
+                raise ConfigError(
+                    "the one-hot formulation is for sensing = 'goal-prior'", field="formulation"
+                )
+            if o.backend != "cvxpy":
+                raise ConfigError(
+                    "formulation = 'one-hot' is a joint cvxpy program: set backend = 'cvxpy'",
+                    field="formulation",
+                )
+            if o.integer == "exact" and o.mip_solver not in cp.installed_solvers():
+                raise ConfigError(
+                    f"mixed-integer solver {o.mip_solver!r} is not installed (installed:"
+                    f" {', '.join(cp.installed_solvers())}); `pip install pyscipopt` for SCIP",
+                    field="mip_solver",
+                )
+            costs = np.asarray(scenario.sensing_cost(kvals), dtype=float)
+            self.qp = CvxpyQP(data, onehot=(kvals, costs, o.budget, o.integer == "exact"))
+        else:
+            self.qp = ClarabelQP(data) if o.backend == "clarabel" else CvxpyQP(data)
         # the unconstrained fallback always uses the fast assembly
-        data = self.qp.d
         self._fallback = self.qp if isinstance(self.qp, ClarabelQP) else ClarabelQP(data)
-        self._k_star = scenario.k_star()
+        js = scenario.sensing_cost(kvals)
+        self._k_star = int(kvals[np.argmin(js)])  # goal-prior rule within [k_min, k_max]
+        self.sensing = None
+        if o.sensing == "coupled":
+            from .sensing import CoupledSensing
+
+            self.sensing = CoupledSensing(
+                scenario,
+                o.horizon,
+                k_min=o.k_min,
+                k_max=self.k_max,
+                budget=o.budget,
+                integer=o.integer,
+                bound=o.bound,
+                stage_Q=scenario.goal.Q_goal,
+                stage_R=scenario.goal.R_goal,
+                terminal_Q=data.Qs[-1],
+                node_limit=o.node_limit,
+                time_limit_s=o.time_limit_s,
+                tol=o.sensing_tol,
+            )
         self._u_prev = np.zeros(NU)
+        self._solver_name = (
+            "clarabel" if isinstance(self.qp, ClarabelQP) else f"cvxpy+{self.qp.solver}"
+        )
         self._xd = scenario.desired(np.arange(scenario.steps + self.options.horizon + 2))
 
     def _desired(self, step: int) -> np.ndarray:
@@ -569,19 +689,43 @@ class EFEPlanner(Planner):
             )
             status = f"fallback:{status}"
         self._u_prev = U[0].copy()
-        k = self._k_star
+        objective, solve_time = sol.objective, sol.solve_time_s
+        bound = gap = math.nan
+        nodes = 0
+        info = {
+            "planned_mean": sol.mean,
+            "iterations": sol.iterations,
+            "update_time_s": sol.update_time_s,
+        }
+        if self.sensing is not None:  # the sensing block shares no variable with u
+            res = self.sensing.solve(W)
+            kseq = np.rint(res.k).astype(int)  # "relaxed" plans real k: apply the nearest
+            objective += res.objective
+            solve_time += res.solve_time_s
+            bound, gap, nodes = res.bound, res.gap, res.nodes
+            info.update(
+                sensing_objective=res.objective,
+                sensing_status=res.status,
+                relaxed_k=np.sqrt(res.relaxed_s),
+                sensing_fallbacks=res.fallbacks,
+            )
+            if status == "optimal" and res.status != "optimal":
+                status = f"sensing:{res.status}"
+        elif sol.k is not None:
+            kseq = sol.k
+        else:
+            kseq = np.full(N, self._k_star)
         return Plan(
             u=U[0],
-            k_next=k,
+            k_next=kseq[0],
             u_sequence=U,
-            k_sequence=np.full(N, k),
+            k_sequence=kseq,
             status=status,
-            objective=sol.objective,
-            solver=self.options.backend if self.options.backend == "clarabel" else "cvxpy+CLARABEL",
-            solve_time_s=sol.solve_time_s,
-            info={
-                "planned_mean": sol.mean,
-                "iterations": sol.iterations,
-                "update_time_s": sol.update_time_s,
-            },
+            objective=objective,
+            solver=self._solver_name,
+            solve_time_s=solve_time,
+            bound=bound,
+            gap=gap,
+            nodes=nodes,
+            info=info,
         )
