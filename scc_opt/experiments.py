@@ -73,6 +73,7 @@ class Row:
     scenario: Scenario
     params: dict[str, Any]
     scenario_point: tuple = ()  # the scenario overrides of this sweep point
+    swept_options: tuple = ()  # the planner options set by the sweep
 
     @property
     def label(self) -> str:
@@ -192,7 +193,18 @@ def load_experiment(
             horizon = row_spec.options.get("horizon", 1)
             params = {"alpha": scen.goal.alpha, "horizon": horizon, **opt_over}
             params.update({k: v for k, v in scen_over.items() if k != "alpha"})
-            rows.append(Row(row_spec, scen, params, tuple(sorted(scen_over.items()))))
+            rows.append(
+                Row(
+                    row_spec,
+                    scen,
+                    params,
+                    tuple(sorted(scen_over.items())),
+                    tuple(sorted(opt_over.items())),
+                )
+            )
+
+    for row in rows:  # build each planner once now: errors surface before any run starts
+        row.planner.build(row.scenario)
 
     refs = need("reference", list, [])
     for i, ref in enumerate(refs):
@@ -377,6 +389,9 @@ def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
             for ib, rb in enumerate(exp.rows):
                 if rb.planner.name != b or ra.scenario_point != rb.scenario_point:
                     continue
+                oa, ob = dict(ra.swept_options), dict(rb.swept_options)
+                if any(oa[k] != ob[k] for k in oa.keys() & ob.keys()):
+                    continue  # both swept on this option: pair equal values only
                 entry = {"a": a, "b": b, "params_a": ra.params, "params_b": rb.params}
                 for m in ("control_cost", "sensing_cost", "total_cost"):
                     d = np.array([per_row[ia][s][m] - per_row[ib][s][m] for s in exp.seeds])

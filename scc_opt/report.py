@@ -191,11 +191,12 @@ def _figures(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    traces = [(exp.rows[r["row"]], r["trace"]) for r in results if "trace" in r]
+    all_traces = [(exp.rows[r["row"]], r["trace"]) for r in results if "trace" in r]
     names = []
-    # only the first scenario point's rows in the per-run figures, to stay readable
+    # only the first scenario point's rows in the trajectory and cost figures (readability);
+    # the subcarrier figure has one panel per scenario point (up to 4)
     first_point = exp.rows[0].scenario_point
-    traces = [(row, tr) for row, tr in traces if row.scenario_point == first_point][:8]
+    traces = [(row, tr) for row, tr in all_traces if row.scenario_point == first_point][:8]
 
     fig, ax = plt.subplots(figsize=(6, 7))
     xd = traces[0][1]["x_des"]
@@ -217,12 +218,15 @@ def _figures(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> 
     names.append("trajectory.png")
 
     t = np.arange(1, exp.steps + 1) * exp.scenario.dynamics.dt
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for row, tr in traces:
-        ax.step(t, tr["k"], where="post", lw=1, label=row.label)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("subcarriers k")
-    ax.legend(fontsize=7)
+    points = list(dict.fromkeys(row.scenario_point for row, _ in all_traces))[:4]
+    fig, axs = plt.subplots(len(points), 1, figsize=(7, 2.6 * len(points) + 0.6), squeeze=False)
+    for ax, point in zip(axs[:, 0], points, strict=True):
+        for row, tr in all_traces:
+            if row.scenario_point == point:
+                ax.step(t, tr["k"], where="post", lw=1, label=row.label)
+        ax.set_ylabel("subcarriers k")
+        ax.legend(fontsize=7, loc="upper right")
+    axs[-1, 0].set_xlabel(f"time [s] (seed {exp.seeds[0]})")
     fig.tight_layout()
     fig.savefig(out / "subcarriers.png", dpi=110)
     plt.close(fig)

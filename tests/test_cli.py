@@ -104,12 +104,20 @@ def test_bad_experiment_input(tmp_path, capsys, case):
     assert not out.exists()
 
 
-def test_bad_planner_file_k_out_of_range(tmp_path, capsys):
-    pl = _write(tmp_path, "fk.toml", 'type = "fixed-k"\nk = 0\n')
+@pytest.mark.parametrize(
+    "planner_toml, field",
+    [
+        ('type = "fixed-k"\nk = 0\n', "k"),  # k outside 1..K
+        # depends on the scenario (K = 64): found when the planner is built, before any run
+        ('type = "efe"\nsensing = "coupled"\nk_max = 80\n', "k_max"),
+    ],
+)
+def test_bad_planner_file(tmp_path, capsys, planner_toml, field):
+    pl = _write(tmp_path, "p.toml", planner_toml)
     exp = _write(tmp_path, "e.toml", f'planners = ["{pl}"]\nseeds = 1\nsteps = 2\n')
     assert run_cli("run", exp, "--out", tmp_path / "out") == 2
     err = capsys.readouterr().err
-    assert "field 'k'" in err and str(pl) in err
+    assert f"field '{field}'" in err and str(pl) in err
     assert not (tmp_path / "out").exists()
 
 
@@ -169,3 +177,41 @@ def test_bench_rejects_bad_arguments(tmp_path, capsys):
     assert run_cli("bench", "--steps", 1, "--out", tmp_path / "b.json") == 2
     assert "field '--steps'" in capsys.readouterr().err
     assert not (tmp_path / "b.json").exists()
+
+
+def test_paired_differences_match_sweep_points(tmp_path):
+    exp_path = _write(
+        tmp_path,
+        "h.toml",
+        """
+planners = ["aif-one-step", "efe", "ce"]
+seeds = 2
+steps = 10
+[sweep]
+horizon = [1, 3]
+[[paired]]
+a = "efe"
+b = "aif-one-step"
+[[paired]]
+a = "ce"
+b = "efe"
+""",
+    )
+    from scc_opt import load_experiment, run_experiment, summarize
+
+    exp = load_experiment(exp_path)
+    s = summarize(exp, run_experiment(exp))
+    pairs = [
+        (d["a"], d["b"], d["params_a"]["horizon"], d["params_b"]["horizon"])
+        for d in s["paired_differences"]
+    ]
+    # aif is not swept: it pairs with every efe horizon; ce and efe pair at equal horizons
+    assert pairs == [
+        ("efe", "aif-one-step", 1, 1),
+        ("efe", "aif-one-step", 3, 1),
+        ("ce", "efe", 1, 1),
+        ("ce", "efe", 3, 3),
+    ]
+    # efe at N = 1 is the paper's closed form: the paired difference is ~0
+    d0 = s["paired_differences"][0]["total_cost"]
+    assert abs(d0["mean"]) < 1e-6 * 2e3

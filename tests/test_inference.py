@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from scc_opt import Belief, ConfigError, free_energy, gaussian_vfe, predict, update
+from scc_opt import Belief, ConfigError, Scenario, free_energy, gaussian_vfe, predict, update
 from scc_opt.inference import posterior_covariance
 
 from .conftest import random_spd
@@ -62,3 +62,28 @@ def test_belief_validates_shapes():
         Belief(np.zeros(4), np.eye(3))
     with pytest.raises(ConfigError, match="finite"):
         Belief(np.array([0, 0, np.nan, 0]), np.eye(4))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(1, 64),
+    scale=st.floats(1e-4, 1e2),
+)
+def test_update_keeps_covariance_spd_and_lowers_uncertainty(seed, k, scale):
+    paper = Scenario.paper()
+    rng = np.random.default_rng(seed)
+    d = paper.dynamics
+    Wp = random_spd(rng, 4, scale=scale, cond=1e6)
+    mp = rng.standard_normal(4) * 10
+    y = d.C @ mp + rng.standard_normal(2)
+    m, W, F = update(mp, Wp, d.C, paper.sensing.R(k), y)
+    np.testing.assert_array_equal(W, W.T)
+    assert np.linalg.eigvalsh(W).min() > 0
+    # conditioning never increases uncertainty: W <= W- in the Loewner order
+    assert np.linalg.eigvalsh(Wp - W).min() > -1e-9 * scale
+    assert np.isfinite(F)

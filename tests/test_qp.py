@@ -66,7 +66,7 @@ def test_one_step_qp_equals_paper_closed_form(paper, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
-@pytest.mark.parametrize("N", [2, 5, 10])
+@pytest.mark.parametrize("N", [1, 2, 5, 10])
 def test_n_step_qp_equals_dense_form(paper, backend, objective, N):
     planner = make(paper, horizon=N, objective=objective, backend=backend, tol=1e-10)
     rng = np.random.default_rng(N)

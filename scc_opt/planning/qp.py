@@ -386,7 +386,7 @@ class ClarabelQP:
         self._shiftA = np.kron(np.eye(N, k=-1), d.A)  # (S (x) A) xd = [0, A xd_1, ..]
         self._Qi_blk = np.kron(np.eye(N), d.Qi)
         Mq = np.zeros((n, NX * N))  # q = Mq c for efe: sum_t M_t' Q^-1 c_t
-        for t in range(N):
+        for t in range(N if self.efe else 0):
             cols = slice(NX * t, NX * t + NX)
             Mq[NX * (t + 1) : NX * (t + 2), cols] += d.Qi
             Mq[NX * t : NX * (t + 1), cols] -= d.A.T @ d.Qi

@@ -777,29 +777,14 @@ class CoupledSensing:
         kh0 = np.full(N, float(self.k_max))
         s_root, root_lb, root_status, solve_time = self._relax(W, kl0, kh0, self.bound, None)
         nodes = 1
-        if self.integer == "relaxed":
-            f = float(self._forward(W, s_root[None, :])[0][0])
-            return SensingResult(
-                k=np.sqrt(s_root),
-                s=s_root.copy(),
-                objective=f,
-                bound=root_lb,
-                gap=f - root_lb,
-                status=root_status,
-                nodes=nodes,
-                solve_time_s=solve_time,
-                relaxed_s=s_root.copy(),
-                fallbacks=self.fallbacks - fb0,
-            )
-        k = self._round_repair(W, s_root, kl0, kh0)
-        fk = float(self._f_int(W, k[None, :])[0])
-        k, fk = self._local_search(W, k, fk)
 
-        def result(k, fk, bound, status, nodes, solve_time):
-            k = np.asarray(k, dtype=int)
+        def result(k, fk, bound, status, nodes, solve_time, s=None):
+            if s is None:  # an integer schedule
+                k = np.asarray(k, dtype=int)
+                s = (k**2).astype(float)
             return SensingResult(
                 k=k,
-                s=(k**2).astype(float),
+                s=s,
                 objective=fk,
                 bound=bound,
                 gap=fk - bound,
@@ -809,6 +794,15 @@ class CoupledSensing:
                 relaxed_s=s_root.copy(),
                 fallbacks=self.fallbacks - fb0,
             )
+
+        if self.integer == "relaxed":
+            f = float(self._forward(W, s_root[None, :])[0][0])
+            return result(
+                np.sqrt(s_root), f, root_lb, root_status, nodes, solve_time, s=s_root.copy()
+            )
+        k = self._round_repair(W, s_root, kl0, kh0)
+        fk = float(self._f_int(W, k[None, :])[0])
+        k, fk = self._local_search(W, k, fk)
 
         if self.integer == "round":
             status = "optimal" if root_status == "optimal" else root_status
