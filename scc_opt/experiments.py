@@ -30,9 +30,9 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import signal
 import sys
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -250,10 +250,16 @@ _WORKER_ROWS: tuple[Row, ...] = ()
 _WORKER_CACHE: dict[int, Any] = {}
 
 
-def _init_worker(rows):
+def _init_worker(rows, ignore_sigint: bool = True):
     global _WORKER_ROWS, _WORKER_CACHE
     _WORKER_ROWS, _WORKER_CACHE = rows, {}
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if ignore_sigint:  # workers: Ctrl-C is handled by the parent, which terminates them
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_task_args(args):
+    return _run_task(*args)
 
 
 def _run_task(row_idx: int, seed: int, steps: int, keep_trace: bool) -> dict:
@@ -295,7 +301,7 @@ def run_experiment(
     results: dict[tuple[int, int], dict] = {}
     total = len(tasks)
     if workers <= 1:
-        _init_worker(exp.rows)
+        _init_worker(exp.rows, ignore_sigint=False)
         for n, (i, s) in enumerate(tasks, 1):
             results[(i, s)] = _run_task(i, s, exp.steps, s == first)
             if progress:
@@ -304,20 +310,19 @@ def run_experiment(
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(
-            workers, ctx, initializer=_init_worker, initargs=(exp.rows,)
-        ) as pool:
-            futs = {pool.submit(_run_task, i, s, exp.steps, s == first): (i, s) for i, s in tasks}
-            try:
-                from concurrent.futures import as_completed
-
-                for n, fut in enumerate(as_completed(futs), 1):
-                    results[futs[fut]] = fut.result()
-                    if progress:
-                        progress(n, total)
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
+        args = [(i, s, exp.steps, s == first) for i, s in tasks]
+        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(exp.rows,))
+        try:
+            for n, out in enumerate(pool.imap_unordered(_run_task_args, args), 1):
+                results[(out["row"], out["seed"])] = out
+                if progress:
+                    progress(n, total)
+            pool.close()
+        except BaseException:
+            pool.terminate()  # Ctrl-C or a failed run: stop the workers now
+            raise
+        finally:
+            pool.join()
     return [results[t] for t in tasks]
 
 

@@ -215,3 +215,33 @@ b = "efe"
     # efe at N = 1 is the paper's closed form: the paired difference is ~0
     d0 = s["paired_differences"][0]["total_cost"]
     assert abs(d0["mean"]) < 1e-6 * 2e3
+
+
+def test_ctrl_c_with_workers_stops_them_and_writes_nothing(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "scc_opt",
+            "run",
+            "paper-table",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    first = p.stderr.readline()  # printed once the experiment is loaded, before the runs
+    assert "paper-table" in first
+    time.sleep(1.5)  # the workers are running
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.iterdir())
