@@ -15,6 +15,7 @@ slow machine.
 from __future__ import annotations
 
 import json
+import math
 import platform
 import sys
 from pathlib import Path
@@ -43,26 +44,32 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
     plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
     orig = planner.plan
     run_upd: list[float] = []
+    run_rep: list[float] = []
+    rep_t = []
 
     def timed(belief, step):
         p = orig(belief, step)
         run_upd.append(p.info.get("update_time_s", 0.0))
+        run_rep.append(p.info.get("clarabel_reported_time_s", math.nan))
         return p
 
     planner.plan = timed
     for seed in range(repeat):
         run_upd.clear()
+        run_rep.clear()
         run = simulate(scenario, planner, seed=seed, steps=steps)
         # the first step of a run includes the solver's setup: leave it out
         plan_t.append(run.plan_times[1:])
         solve_t.append(run.solve_times[1:])
         upd_t.append(np.array(run_upd[1:]))
+        rep_t.append(np.array(run_rep[1:]))
         nodes.append(run.nodes[1:])
         gaps.append(run.gaps[1:])
     plan_ms = np.concatenate(plan_t) * 1e3
     solve_ms = np.concatenate(solve_t) * 1e3
     upd_ms = np.concatenate(upd_t) * 1e3
     over_ms = plan_ms - solve_ms
+    rep_ms = np.concatenate(rep_t) * 1e3
     med = lambda a: float(np.median(a))  # noqa: E731
     out = {
         "planner": spec.name,
@@ -73,6 +80,10 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
         "plan_ms": {"median": med(plan_ms), "p95": float(np.percentile(plan_ms, 95))},
         "solve_ms": {"median": med(solve_ms), "p95": float(np.percentile(solve_ms, 95))},
         "update_ms": {"median": med(upd_ms)},
+        # cvxpy backend: Clarabel's own report (setup + solve) inside problem.solve()
+        "clarabel_reported_ms": (
+            {"median": float(np.nanmedian(rep_ms))} if np.isfinite(rep_ms).any() else None
+        ),
         "overhead_ms": {"median": med(over_ms), "p95": float(np.percentile(over_ms, 95))},
         "plan_over_solve": med(plan_ms) / med(solve_ms) if med(solve_ms) > 0 else None,
     }
@@ -120,22 +131,28 @@ def run_bench(
     rows = []
     print(
         f"{'planner':<28} {'plan med':>9} {'p95':>8} {'solve med':>9} {'update':>8}"
-        f" {'overhead':>8} {'plan/solve':>10}  [ms]",
+        f" {'overhead':>8} {'plan/solve':>10} {'clarabel*':>9}  [ms]",
         file=stream,
     )
     for spec in specs:
         r = bench_planner(spec, scenario, steps, repeat)
         rows.append(r)
         ratio = f"{r['plan_over_solve']:.2f}" if r["plan_over_solve"] else "n/a"
+        rep = r["clarabel_reported_ms"]
+        rep = f"{rep['median']:.4f}" if rep else "-"
         extra = ""
         if "nodes" in r:
             extra = f"  nodes med {r['nodes']['median']:.0f} gap max {r['gap']['max']:.2e}"
         print(
             f"{r['planner']:<28} {r['plan_ms']['median']:>9.4f} {r['plan_ms']['p95']:>8.4f}"
             f" {r['solve_ms']['median']:>9.4f} {r['update_ms']['median']:>8.4f}"
-            f" {r['overhead_ms']['median']:>8.4f} {ratio:>10}{extra}",
+            f" {r['overhead_ms']['median']:>8.4f} {ratio:>10} {rep:>9}{extra}",
             file=stream,
         )
+    print(
+        "clarabel* = Clarabel's self-reported setup + solve time inside cvxpy's problem.solve()",
+        file=stream,
+    )
     doc = {
         "scenario": scenario.name,
         "steps": steps,

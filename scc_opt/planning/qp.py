@@ -187,6 +187,7 @@ class QPSolution:
     solve_time_s: float
     iterations: int
     update_time_s: float = 0.0
+    reported_time_s: float = math.nan  # Clarabel's self-reported solve time (cvxpy backend)
     k: np.ndarray | None = None  # (N,) subcarriers when the program also chose k (one-hot)
 
 
@@ -577,7 +578,10 @@ class CvxpyQP:
         k = None
         if self.Z is not None and self.Z.value is not None:
             k = self.kvals[np.argmax(self.Z.value, axis=1)]
-        return QPSolution(U, means, status, obj, dt, 0, 0.0, k)
+        stats = self.problem.solver_stats
+        reported = stats.solve_time if stats is not None and stats.solve_time else math.nan
+        iters = stats.num_iters if stats is not None and stats.num_iters else 0
+        return QPSolution(U, means, status, obj, dt, iters, k=k, reported_time_s=reported)
 
 
 def build_qp(scenario: Scenario, opts: EFEOptions) -> ClarabelQP | CvxpyQP:
@@ -696,6 +700,7 @@ class EFEPlanner(Planner):
             "planned_mean": sol.mean,
             "iterations": sol.iterations,
             "update_time_s": sol.update_time_s,
+            "clarabel_reported_time_s": sol.reported_time_s,
         }
         if self.sensing is not None:  # the sensing block shares no variable with u
             res = self.sensing.solve(W)
