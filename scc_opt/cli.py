@@ -29,12 +29,12 @@ __all__ = ["main"]
 
 def _cmd_run(args) -> int:
     from .experiments import load_experiment, progress_printer, run_experiment, summarize
-    from .report import write_outputs
+    from .report import check_output_dir, write_outputs
 
     exp = load_experiment(args.experiment, seeds=args.seeds, steps=args.steps)
     if args.workers < 1:
         raise ConfigError(f"expected an integer >= 1, got {args.workers}", field="--workers")
-    out = Path(args.out) if args.out else Path("results") / exp.name
+    out = check_output_dir(args.out if args.out else Path("results") / exp.name)
     n_runs = len(exp.rows) * len(exp.seeds)
     print(
         f"scc-opt: {exp.name}: {len(exp.rows)} rows x {len(exp.seeds)} seeds = {n_runs} runs"
@@ -44,7 +44,10 @@ def _cmd_run(args) -> int:
     t0 = time.perf_counter()
     results = run_experiment(exp, workers=args.workers, progress=progress_printer())
     summary = summarize(exp, results)
-    write_outputs(out, exp, summary, results, figures=not args.no_figures)
+    try:
+        write_outputs(out, exp, summary, results, figures=not args.no_figures)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {out}: {exc.strerror or exc}", field="--out") from None
     print(f"scc-opt: wrote {out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     _print_table(summary)
     return 0

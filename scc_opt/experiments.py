@@ -45,7 +45,7 @@ from .model import SCENARIO_OVERRIDES, Scenario, load_scenario, read_toml
 from .planning.base import OPTIMAL_STATUSES, planner_class
 from .planning.config import PlannerSpec, find_config, load_planner_spec
 from .simulation import simulate
-from .validation import as_int
+from .validation import as_finite, as_int
 
 __all__ = ["Experiment", "Row", "load_experiment", "run_experiment", "summarize"]
 
@@ -63,6 +63,14 @@ _KEYS = {
     "paired",
 }
 _METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
+_NOT_SWEEPABLE = ("steps", "name")
+
+
+def as_number(field: str, value, source: str) -> float:
+    try:
+        return as_finite(field, value)
+    except ConfigError as exc:
+        raise exc.located(source) from None
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,7 @@ def load_experiment(
         return val
 
     name = need("name", str, path.stem)
+    description = need("description", str, "")
     scen_ref = need("scenario", str, "paper")
     scen_path = path.parent / scen_ref
     scen_arg = scen_path if scen_ref.endswith(".toml") and scen_path.exists() else scen_ref
@@ -163,6 +172,12 @@ def load_experiment(
     for key, vals in sweep.items():
         if not isinstance(vals, list) or not vals:
             raise ConfigError("expected a non-empty list of values", f"sweep.{key}", src)
+        if key in _NOT_SWEEPABLE:
+            raise ConfigError(
+                "cannot be swept (steps and seeds are experiment-wide: use 'steps' / --steps)",
+                field=f"sweep.{key}",
+                source=src,
+            )
         is_scen = key in SCENARIO_OVERRIDES
         is_opt = any(key in _option_names(s) for s in specs)
         if not (is_scen or is_opt):
@@ -207,12 +222,26 @@ def load_experiment(
         row.planner.build(row.scenario)
 
     refs = need("reference", list, [])
+    names_set = {s.name for s in specs}
     for i, ref in enumerate(refs):
+        where = f"reference[{i}]"
         if not isinstance(ref, dict) or "planner" not in ref:
-            raise ConfigError("expected a table with a 'planner' key", f"reference[{i}]", src)
+            raise ConfigError("expected a table with a 'planner' key", where, src)
         bad = set(ref) - {"planner", "params", *_METRICS}
         if bad:
-            raise ConfigError(f"unknown keys {sorted(bad)}", f"reference[{i}]", src)
+            raise ConfigError(f"unknown keys {sorted(bad)}", where, src)
+        if ref["planner"] not in names_set:
+            raise ConfigError(
+                f"not a planner of this experiment: {ref['planner']!r}", f"{where}.planner", src
+            )
+        params = ref.get("params", {})
+        if not isinstance(params, dict):
+            raise ConfigError("expected a table of parameter values", f"{where}.params", src)
+        for k, v in params.items():
+            as_number(f"{where}.params.{k}", v, src)
+        for m in _METRICS:
+            if m in ref:
+                as_number(f"{where}.{m}", ref[m], src)
     paired = need("paired", list, [])
     pairs = []
     for i, pr in enumerate(paired):
@@ -231,7 +260,7 @@ def load_experiment(
         rows=tuple(rows),
         seeds=tuple(range(seed_start, seed_start + n_seeds)),
         steps=n_steps,
-        description=data.get("description", ""),
+        description=description,
         sweep=sweep,
         references=tuple(refs),
         paired=tuple(pairs),

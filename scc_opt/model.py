@@ -84,6 +84,8 @@ class Dynamics:
 
     def __post_init__(self):
         _set(self, "dt", as_positive("dt", self.dt))
+        if self.dt > 1e6:
+            raise ConfigError(f"expected a sampling interval <= 1e6 s, got {self.dt:g}", "dt")
         _set(self, "Q", as_pd_matrix("Q", self.Q, NX))
 
     @cached_property
@@ -264,6 +266,8 @@ class Scenario:
     steps: int = 628
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise ConfigError(f"expected a string, got {self.name!r}", field="name")
         _set(self, "x0", as_vector("x0", self.x0, NX))
         W0 = self.dynamics.Q if self.W0 is None else self.W0
         _set(self, "W0", as_pd_matrix("W0", W0, NX))

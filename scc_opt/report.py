@@ -10,15 +10,51 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .errors import ConfigError
 from .experiments import Experiment
 
-__all__ = ["write_outputs", "render_report", "known_discrepancies"]
+__all__ = ["write_outputs", "render_report", "known_discrepancies", "check_output_dir"]
+
+
+def check_output_dir(out_dir: str | Path) -> Path:
+    """Validate ``--out`` before any run: it will be replaced as a whole at the end.
+
+    Refused: the current folder or one of its parents, an existing file, and an existing
+    non-empty folder that is not a previous results folder (one with a ``summary.json``).
+    The parent folder is created here, so that an unwritable location fails now.
+    """
+    out = Path(out_dir)
+    res = out.resolve()
+    cwd = Path.cwd().resolve()
+    if res == cwd or res in cwd.parents or res == Path(res.anchor):
+        raise ConfigError(
+            f"refusing to replace {res} (the current folder or one of its parents)",
+            field="--out",
+        )
+    if res.exists() and not res.is_dir():
+        raise ConfigError(f"{out} exists and is not a folder", field="--out")
+    if res.is_dir() and any(res.iterdir()) and not (res / "summary.json").is_file():
+        raise ConfigError(
+            f"{out} exists, is not empty and is not a previous results folder (no"
+            " summary.json): refusing to replace it",
+            field="--out",
+        )
+    try:
+        res.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create {res.parent}: {exc.strerror}", field="--out") from None
+    try:  # probe: the outputs are first written to a temporary sibling folder
+        os.rmdir(tempfile.mkdtemp(prefix=f".{res.name}.probe-", dir=res.parent))
+    except OSError as exc:
+        raise ConfigError(f"cannot write in {res.parent}: {exc.strerror}", field="--out") from None
+    return out
 
 
 def _sci(v: float) -> str:
@@ -51,8 +87,12 @@ def known_discrepancies(exp: Experiment) -> list[str]:
         " rho = 5 sin(0.5 t) is 2.5 cos(0.5 t); the paper's numbers include this mismatch.",
         "**Random sensing's sensing cost** is positive in the paper (5.11e2). Here the largest"
         f" per-step sensing cost over k in 1..{sc.sensing.K} is {js.max():.3f} (k ="
-        f" {int(ks[np.argmax(js)])}), so no allocation can make the sum positive; we report"
-        " our (negative) value.",
+        f" {int(ks[np.argmax(js)])})"
+        + (
+            ", so no allocation can make the sum positive; we report our (negative) value."
+            if js.max() < 0
+            else "."
+        ),
         "**Initial belief** is not stated; we use N(x0, W0) with W0 = Q and the true x0.",
     ]
     off = sc.trajectory.rho_offset
@@ -343,6 +383,7 @@ def write_outputs(
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    tmp.chmod(0o755)  # mkdtemp makes it private
     try:
         figs = _figures(tmp, exp, summary, results) if figures else []
         (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")

@@ -54,9 +54,20 @@ def test_smoke_experiment_end_to_end(tmp_path):
 
 
 def test_numbers_do_not_depend_on_worker_count(tmp_path):
+    # solver-based planners too: their solvers keep state between steps within a run
+    exp = _write(
+        tmp_path,
+        "w.toml",
+        """
+scenario = "paper-as-written"
+planners = ["aif-one-step", "efe-n10-limited", "coupled-n10", "random-sensing"]
+seeds = 4
+steps = 25
+""",
+    )
     a, b = tmp_path / "w1", tmp_path / "w2"
-    assert run_cli("run", "smoke", "--out", a, "--workers", 1, "--no-figures") == 0
-    assert run_cli("run", "smoke", "--out", b, "--workers", 2, "--no-figures") == 0
+    assert run_cli("run", exp, "--out", a, "--workers", 1, "--no-figures") == 0
+    assert run_cli("run", exp, "--out", b, "--workers", 3, "--no-figures") == 0
     sa = json.loads((a / "summary.json").read_text())
     sb = json.loads((b / "summary.json").read_text())
     for ra, rb in zip(sa["rows"], sb["rows"], strict=True):
@@ -86,6 +97,25 @@ BAD_CASES = {
     "alpha <= 0": ('planners = ["greedy"]\n[sweep]\nalpha = [1e-3, 0.0]\n', "field 'sweep.alpha'"),
     "steps < 1": ('planners = ["greedy"]\nsteps = 0\n', "field 'steps'"),
     "bad sweep key": ('planners = ["greedy"]\n[sweep]\nhorizn = [1, 2]\n', "field 'sweep.horizn'"),
+    "steps swept": ('planners = ["greedy"]\n[sweep]\nsteps = [2, 3]\n', "field 'sweep.steps'"),
+    "description type": ('planners = ["greedy"]\ndescription = 5\n', "field 'description'"),
+    "huge dt": ('planners = ["greedy"]\n[scenario_overrides]\ndt = 1e308\n', "field 'dt'"),
+    "scenario name type": (
+        'planners = ["greedy"]\n[scenario_overrides]\nname = 5\n',
+        "field 'name'",
+    ),
+    "reference planner": (
+        'planners = ["greedy"]\n[[reference]]\nplanner = "aif"\n',
+        "field 'reference\\[0\\].planner'",
+    ),
+    "reference params": (
+        'planners = ["greedy"]\n[[reference]]\nplanner = "greedy"\nparams = 3\n',
+        "field 'reference\\[0\\].params'",
+    ),
+    "reference value": (
+        'planners = ["greedy"]\n[[reference]]\nplanner = "greedy"\ncontrol_cost = "x"\n',
+        "field 'reference\\[0\\].control_cost'",
+    ),
 }
 
 
@@ -245,3 +275,28 @@ def test_ctrl_c_with_workers_stops_them_and_writes_nothing(tmp_path):
     assert p.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_out_folder_safety(tmp_path, monkeypatch, capsys):
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "notes.txt").write_text("keep me")
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    monkeypatch.chdir(tmp_path)
+    for out, msg in [
+        (user, "not a previous results folder"),
+        (afile, "not a folder"),
+        (".", "current folder"),
+        (tmp_path.parent, "current folder"),
+    ]:
+        assert run_cli("run", "smoke", "--out", out) == 2
+        assert msg in capsys.readouterr().err
+    assert (user / "notes.txt").read_text() == "keep me"
+    # a previous results folder is replaced as a whole
+    prev = tmp_path / "prev"
+    assert run_cli("run", "smoke", "--out", prev, "--no-figures") == 0
+    (prev / "stale.txt").write_text("old")
+    assert run_cli("run", "smoke", "--out", prev, "--no-figures") == 0
+    assert not (prev / "stale.txt").exists() and (prev / "summary.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "mine", "prev"]

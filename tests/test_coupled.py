@@ -56,7 +56,9 @@ def test_coupled_plan_combines_the_two_blocks(paper):
     sens = CoupledSensing(paper, 10, integer="round").solve(b.cov)
     np.testing.assert_array_equal(plan.k_sequence, sens.k)
     np.testing.assert_allclose(plan.u_sequence, ref.u_sequence, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(plan.objective, ref.objective + sens.objective, rtol=1e-12)
+    # objective = the control QP's; the sensing program's value, bound and gap are separate
+    np.testing.assert_allclose(plan.objective, ref.objective, rtol=1e-12)
+    np.testing.assert_allclose(plan.info["sensing_objective"], sens.objective, rtol=1e-12)
     assert plan.gap == pytest.approx(sens.gap) and plan.gap >= -1e-9
     assert plan.bound <= plan.info["sensing_objective"]
 

@@ -59,9 +59,8 @@ def test_one_step_qp_equals_paper_closed_form(paper, backend):
         plan = planner.plan(b, step)
         assert plan.status == "optimal"
         np.testing.assert_allclose(plan.u, u_cf, rtol=1e-6, atol=1e-9 * np.abs(u_cf).max())
-    # the QP's objective (latent states eliminated) is the closed form's objective plus the
-    # constant that does not depend on u; checked here through the independent dense form
-    assert np.isfinite(plan.objective)
+        # minimising the latent states out of the QP leaves exactly the closed form's quadratic
+        np.testing.assert_allclose(plan.objective, obj_cf, rtol=1e-6, atol=1e-9)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -132,8 +131,9 @@ def test_cvxpy_problem_is_dpp(paper, objective):
 def test_fast_backend_equals_cvxpy(paper, objective):
     fast = make(paper, horizon=10, objective=objective, tol=1e-10)
     ref = make(paper, horizon=10, objective=objective, backend="cvxpy", tol=1e-10)
-    fast_c = make(paper, horizon=10, objective=objective, tol=1e-10, **LIMITS)
-    ref_c = make(paper, horizon=10, objective=objective, backend="cvxpy", tol=1e-10, **LIMITS)
+    tight = dict(tol=1e-12, max_iter=500)
+    fast_c = make(paper, horizon=10, objective=objective, **tight, **LIMITS)
+    ref_c = make(paper, horizon=10, objective=objective, backend="cvxpy", **tight, **LIMITS)
     rng = np.random.default_rng(11)
     n_compared = 0
     for _ in range(12):
@@ -148,24 +148,25 @@ def test_fast_backend_equals_cvxpy(paper, objective):
         fast_c.reset(), ref_c.reset()  # same last input for the rate limits
         a, c = fast_c.plan(b, step), ref_c.plan(b, step)
         assert a.status == c.status == "optimal"
-        # constrained: equal optima; the solutions agree to what the objective gap certifies
-        # (strong convexity in U with modulus >= min eig R_goal = 0.01)
-        np.testing.assert_allclose(a.objective, c.objective, rtol=1e-8)
-        bound = np.sqrt(2 * (abs(a.objective - c.objective) + 1e-9 * abs(c.objective)) / 0.01)
-        assert np.abs(a.u_sequence - c.u_sequence).max() <= 2 * bound + 1e-7
+        # constrained: equal optima; at tol = 1e-12 the interior-point solutions agree to 5e-5
+        # (measured max 6e-6: the objective is flat to ~1e-10 along such differences; at
+        # tol = 1e-10 both backends are off by up to 3e-4 from a tol = 1e-13 reference)
+        np.testing.assert_allclose(a.objective, c.objective, rtol=1e-9)
+        np.testing.assert_allclose(a.u_sequence, c.u_sequence, rtol=0, atol=5e-5)
         n_compared += 1
     assert n_compared == 12
 
 
 def _check_plan_limits(plan, opts, u_prev, tol=1e-6):
+    # input box and rate limits hold for every plan, the fallback's included
     U = plan.u_sequence
     assert np.all(np.abs(U[:, 0]) <= opts.a_max + tol)
     assert np.all(np.abs(U[:, 1]) <= opts.alpha_max + tol)
-    if plan.status != "optimal":
-        return  # the fallback only guarantees the input box
     dU = np.diff(np.vstack([u_prev, U]), axis=0)
     assert np.all(np.abs(dU[:, 0]) <= opts.da_max + tol)
     assert np.all(np.abs(dU[:, 1]) <= opts.dalpha_max + tol)
+    if plan.status.startswith("fallback:"):
+        return  # the fallback does not guarantee the state constraints
     mu = plan.info["planned_mean"]
     assert np.all(mu[:, 0] >= opts.rho_min - tol)
     assert np.all(np.abs(mu[:, 2]) <= opts.v_rho_max + tol)
@@ -190,6 +191,7 @@ def test_constraints_hold_in_closed_loop(backend, objective):
     planner.plan = spy
     run = simulate(sc, planner, seed=0, steps=60)
     assert len(calls) == 60
+    assert any(p.status.startswith("fallback:") for p, _ in calls) or objective == "efe"
     saturated = 0
     for plan, u_prev in calls:
         _check_plan_limits(plan, opts, u_prev)
@@ -239,3 +241,20 @@ def test_shipped_qp_planners_run(paper, name):
         warnings.simplefilter("error")  # e.g. cvxpy's "not DPP" warning would fail here
         run = simulate(paper, load_planner(name, paper), seed=1, steps=20)
     assert run.status_counts() == {"optimal": 20}
+
+
+@pytest.mark.parametrize(
+    "name, backend",
+    [("efe-n10-limited", "clarabel"), ("efe-n10-limited", "cvxpy"), ("coupled-n10", "clarabel")],
+)
+def test_a_run_does_not_depend_on_earlier_runs(name, backend):
+    # the Clarabel solver is updated in place between steps; reset() must forget it so that
+    # a run is the same on a fresh planner and on one that ran other seeds before
+    sc = Scenario.paper_as_written()
+    used = load_planner(name, sc, backend=backend)
+    simulate(sc, used, seed=0, steps=25)
+    a = simulate(sc, used, seed=1, steps=25)
+    b = simulate(sc, load_planner(name, sc, backend=backend), seed=1, steps=25)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.k, b.k)
+    assert a.total_cost == b.total_cost

@@ -159,6 +159,7 @@ def test_clarabel_relaxation_is_tight(N):
         assert st_r == st_c == "optimal"
         np.testing.assert_allclose(lb_c, lb_r, rtol=1e-6)
         assert lb_r <= f + 1e-9 * abs(f)
+        assert lb_c <= f + 1e-12 * abs(f)  # below the true objective at a feasible point
 
 
 def test_root_bounds_agree_with_budget_and_node_box():
@@ -170,6 +171,8 @@ def test_root_bounds_agree_with_budget_and_node_box():
         s_r, lb_r, _, _ = cs.relax(W, backend="riccati")
         s_c, lb_c, _, _ = cs.relax(W, backend="clarabel")
         np.testing.assert_allclose(lb_c, lb_r, rtol=1e-6)
+        f_r = cs.objective(W, s_r)  # s_r is feasible: f there bounds the minimum above
+        assert max(lb_r, lb_c) <= f_r + 1e-12 * abs(f_r)
         kl, kh = np.array([1, 20, 1, 30]), np.array([10, 64, 64, 31])
         _, nr, _, _ = cs.relax(W, kl, kh, backend="riccati")
         _, nc, _, _ = cs.relax(W, kl, kh, backend="clarabel")

@@ -47,15 +47,16 @@ class Plan:
         status starting with ``"fallback:"`` means ``u`` came from the
         documented fallback.
     objective : float
-        The planner's objective at the returned plan (NaN if unavailable).
+        The control program's objective at the returned plan (NaN if unavailable); for
+        coupled planners the sensing program's value is ``info["sensing_objective"]``.
     solver : str
         What produced the plan (``"closed-form"``, ``"clarabel"``, ``"cvxpy+CLARABEL"``...).
     solve_time_s : float
         Wall time spent in the solver call(s) proper, in seconds.
     bound : float
-        Certified lower bound on the objective (NaN where not applicable).
+        Certified lower bound of the (integer) sensing program (NaN where not applicable).
     gap : float
-        ``objective - bound`` for integer programs (NaN where not applicable).
+        Sensing objective minus ``bound`` (NaN where not applicable).
     nodes : int
         Branch-and-bound nodes (0 if none).
     """

@@ -33,9 +33,14 @@ Both backends solve in deviation coordinates ``e_tau = x_tau - x_des(tau)``
 ~100 m), which keeps Clarabel's relative gap meaningful; the reported objective
 is the original one, constants included.
 
-Fallback: when the solver does not return ``Solved`` (for example an
-infeasible constraint set), ``u`` is the unconstrained optimum of the same
-objective clipped to the input box, and the status is ``fallback:<status>``.
+Statuses and fallback. ``optimal``: Clarabel returned ``Solved``. ``inaccurate``:
+Clarabel returned ``AlmostSolved`` (its reduced tolerances met) and the point
+violates no constraint by more than ``INACCURATE_MAX_VIOLATION`` (1e-6); that point
+is applied. Anything else (for example an infeasible constraint set) gives
+``fallback:<status>``: ``u`` is the unconstrained optimum of the same objective,
+clipped step by step to the input box and to ``u_{t-1} +- rate`` (so the
+actuator and rate limits still hold; the state constraints may not). Both
+non-optimal statuses are counted in an experiment's ``status_counts``.
 """
 
 from __future__ import annotations
@@ -100,7 +105,9 @@ class EFEOptions(PlannerOptions):
     mip_solver : cvxpy name of a mixed-integer QP solver for the one-hot integer form
         (default ``"SCIP"``, from the ``pyscipopt`` package)
     k_min, k_max : per-step subcarrier bounds (default 1 and K)
-    budget : total subcarriers over the planned N measurements (coupled or one-hot only)
+    budget : total subcarriers over the planned N measurements (coupled or one-hot only);
+        it binds each plan (a rolling budget): the applied k over any N consecutive steps
+        can exceed it, since every step plans again with the full budget
     bound : ``"riccati"`` (default) | ``"clarabel"``: how the coupled program's relaxations
         are solved (see :class:`~scc_opt.planning.sensing.CoupledSensing`)
     node_limit, time_limit_s : branch-and-bound limits of ``integer = "exact"``
@@ -188,6 +195,7 @@ class QPSolution:
     iterations: int
     update_time_s: float = 0.0
     reported_time_s: float = math.nan  # Clarabel's self-reported solve time (cvxpy backend)
+    violation: float = math.nan  # largest constraint violation of the returned point
     k: np.ndarray | None = None  # (N,) subcarriers when the program also chose k (one-hot)
 
 
@@ -202,6 +210,7 @@ class _Data:
         self.scenario, self.opts = scenario, opts
         self.N = N = opts.horizon
         self.A, self.B = np.asarray(d.A), np.asarray(d.B)
+        self.Q = np.asarray(d.Q)
         self.Qi = np.linalg.inv(d.Q)
         self.Rg = np.asarray(g.R_goal)
         Qf = self.terminal_matrix(scenario, opts)
@@ -226,17 +235,39 @@ class _Data:
         return np.asarray(tw, dtype=float)
 
 
-def _clip_box(u: np.ndarray, box: np.ndarray | None) -> np.ndarray:
-    return u if box is None else np.clip(u, -box, box)
+def _clip_inputs(U: np.ndarray, box, rate, u_prev: np.ndarray) -> np.ndarray:
+    """Clip a sequence (N, 2) to the input box and, step by step, to ``u_{t-1} +- rate``.
+
+    The set is never empty when ``u_prev`` is inside the box, so the fallback input always
+    respects the actuator and rate limits (not the state constraints).
+    """
+    out = np.array(U, dtype=float)
+    prev = np.asarray(u_prev, dtype=float)
+    for t in range(out.shape[0]):
+        lo = np.full(NU, -np.inf) if box is None else -box
+        hi = np.full(NU, np.inf) if box is None else box
+        if rate is not None:
+            lo, hi = np.maximum(lo, prev - rate), np.minimum(hi, prev + rate)
+        out[t] = np.clip(out[t], lo, np.maximum(lo, hi))
+        prev = out[t]
+    return out
+
+
+#: Largest constraint violation with which an ``AlmostSolved`` point is still applied.
+INACCURATE_MAX_VIOLATION = 1e-6
 
 
 class ClarabelQP:
     """The QP assembled once as sparse matrices; per step only values change.
 
-    Variables (deviations ``e_t = x_t - x_des(t)``, ``e_0 = x_0 - m``): ``efe``:
-    ``xi = [e_0, e_1..e_N, u_0..u_{N-1}]``; ``certainty_equivalent``:
-    ``xi = [e_1..e_N, u_0..u_{N-1}]`` with the mean dynamics as equality rows.
-    Clarabel form: ``min 1/2 xi'P xi + q'xi  s.t.  A xi + s = b, s in Zero x Nonneg``.
+    Variables (deviations ``e_t = x_t - x_des(t)``): ``xi = [e_1..e_N, u_0..u_{N-1}]``.
+    For ``efe`` the current state is marginalised out exactly: ``x_1 - A m - B u_0 ~
+    N(0, S_1)`` with ``S_1 = A W A' + Q``, so the first transition term is
+    ``1/2 |e_1 - B u_0 + c_0|^2_{S_1^-1}`` and only the ``(e_1, u_0)`` block of P depends on
+    the belief (``S_1 >= Q`` keeps it as well conditioned as ``Q^-1``; putting ``W^-1`` in P
+    instead costs accuracy when ``W`` is small). For ``certainty_equivalent`` the mean
+    dynamics are equality rows. Clarabel form:
+    ``min 1/2 xi'P xi + q'xi  s.t.  A xi + s = b, s in Zero x Nonneg``.
     """
 
     def __init__(self, data: _Data):
@@ -245,15 +276,18 @@ class ClarabelQP:
         self.d = d = data
         N, efe = d.N, d.opts.objective == "efe"
         self.efe = efe
-        self.nxv = NX * (N + 1) if efe else NX * N  # number of state variables
+        self.nxv = NX * N  # number of state variables e_1..e_N
         self.n = n = self.nxv + NU * N
         self.iu = self.nxv  # offset of u_0
-        xo = (lambda t: NX * t) if efe else (lambda t: NX * (t - 1))  # offset of x_t
+        xo = lambda t: NX * (t - 1)  # noqa: E731  (offset of e_t, t = 1..N)
         self.xo = xo
+        # the belief-dependent block: (e_1, u_0), and M_0 xi = e_1 - B u_0
+        self._J = np.r_[np.arange(NX), self.iu + np.arange(NU)]
+        self._M0 = np.hstack([np.eye(NX), -d.B])  # (4, 6)
 
         P = np.zeros((n, n))
         if efe:
-            for t in range(N):  # 1/2 |x_{t+1} - A x_t - B u_t|^2_{Q^-1}
+            for t in range(1, N):  # 1/2 |e_{t+1} - A e_t - B u_t + c_t|^2_{Q^-1}
                 M = np.zeros((NX, n))
                 M[:, xo(t + 1) : xo(t + 1) + NX] = np.eye(NX)
                 M[:, xo(t) : xo(t) + NX] = -d.A
@@ -266,17 +300,19 @@ class ClarabelQP:
             i = self.iu + NU * t
             P[i : i + NU, i : i + NU] += d.Rg
         mask = np.triu(P != 0)
-        if efe:
-            mask[:NX, :NX] |= np.triu(np.ones((NX, NX), dtype=bool))  # W^-1 block pattern
+        if efe:  # the (e_1, u_0) block pattern, whatever values S_1^-1 takes
+            mask[np.ix_(self._J, self._J)] |= np.triu(np.ones((6, 6), dtype=bool))
         cols, rows = np.nonzero(mask.T)  # column-major = CSC order
         self.P_base = P[rows, cols].copy()
         self._P_rows, self._P_cols = rows, cols
         indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=n))])
         self._P_indptr = indptr
-        if efe:  # where the W^-1 entries go in the data vector
-            sel = (rows < NX) & (cols < NX)
+        if efe:  # where the S_1^-1 block entries go in the data vector
+            inJ = np.full(n, -1)
+            inJ[self._J] = np.arange(6)
+            sel = (inJ[rows] >= 0) & (inJ[cols] >= 0)
             self._w_pos = np.nonzero(sel)[0]
-            self._w_ij = (rows[sel], cols[sel])
+            self._w_ij = (inJ[rows[sel]], inJ[cols[sel]])
 
         # ---- constraints
         eq_rows = []
@@ -386,13 +422,14 @@ class ClarabelQP:
         d, N, n = self.d, self.d.N, self.n
         self._shiftA = np.kron(np.eye(N, k=-1), d.A)  # (S (x) A) xd = [0, A xd_1, ..]
         self._Qi_blk = np.kron(np.eye(N), d.Qi)
-        Mq = np.zeros((n, NX * N))  # q = Mq c for efe: sum_t M_t' Q^-1 c_t
-        for t in range(N if self.efe else 0):
+        Mq = np.zeros((n, NX * N))  # q = Mq c for efe: sum_{t>=1} M_t' Q^-1 c_t
+        for t in range(1, N if self.efe else 0):
             cols = slice(NX * t, NX * t + NX)
-            Mq[NX * (t + 1) : NX * (t + 2), cols] += d.Qi
-            Mq[NX * t : NX * (t + 1), cols] -= d.A.T @ d.Qi
+            Mq[self.xo(t + 1) : self.xo(t + 1) + NX, cols] += d.Qi
+            Mq[self.xo(t) : self.xo(t) + NX, cols] -= d.A.T @ d.Qi
             Mq[self.iu + NU * t : self.iu + NU * t + NU, cols] -= d.B.T @ d.Qi
         self._Mq = Mq
+        self._Qi_blk[:NX, :NX] = 0.0  # the t = 0 offset is weighted by S_1^-1 instead
 
     def _fill(self, m, W, xd, u_prev):
         """Per-step values: the ``W^-1`` entries of P, q, b and the objective's constant."""
@@ -401,11 +438,19 @@ class ClarabelQP:
         const = 0.0
         w_vals = None
         if self.efe:
-            Wi = np.linalg.inv(W)
-            w_vals = 0.5 * (Wi[self._w_ij] + Wi.T[self._w_ij]) + self.P_base[self._w_pos]
-            # 1/2 |e_{t+1} - A e_t - B u_t + c_t|^2_{Q^-1} = 1/2 |M xi + c|^2: q = M'Q^-1 c
-            self.q = q = self._Mq @ c
-            const = 0.5 * float(c @ (self._Qi_blk @ c))
+            A = self.d.A
+            S1 = A @ W @ A.T + self.d.Q  # S_1 = A W A' + Q
+            S1i = np.linalg.inv(S1)
+            S1i = 0.5 * (S1i + S1i.T)
+            S1iM = S1i @ self._M0  # (4, 6)
+            Mw = self._M0.T @ S1iM  # M_0' S_1^-1 M_0
+            w_vals = Mw[self._w_ij] + self.P_base[self._w_pos]
+            # 1/2 |M_t xi + c_t|^2 with weight S_1^-1 (t = 0) or Q^-1: q = sum_t M_t' W_t c_t
+            q = self._Mq @ c
+            c0 = c[:NX]
+            q[self._J] += S1iM.T @ c0
+            self.q = q
+            const = 0.5 * float(c @ (self._Qi_blk @ c) + c0 @ S1i @ c0)
         else:
             q = self.q
         b = self.b
@@ -427,6 +472,10 @@ class ClarabelQP:
             P[self._w_pos] = w_vals
         return P
 
+    def reset(self) -> None:
+        """Forget the solver (a new one is set up at the next solve)."""
+        self._solver = None
+
     def solve(self, m, W, xd, u_prev) -> QPSolution:
         w_vals, q, b, const = self._fill(m, W, xd, u_prev)
         t0 = time.perf_counter()
@@ -444,8 +493,21 @@ class ClarabelQP:
         dt = time.perf_counter() - t0
         status = _STATUS.get(str(sol.status), str(sol.status))
         U = np.array(sol.x[self.iu :]).reshape(self.d.N, NU)
+        viol = 0.0
+        if status != "optimal" and self.A_csc.shape[0]:
+            r = self.A_csc @ np.asarray(sol.x) - b  # Zero rows: r = 0; Nonneg rows: r <= 0
+            viol = float(
+                max(np.abs(r[: self.n_eq]).max(initial=0.0), r[self.n_eq :].max(initial=0.0))
+            )
         return QPSolution(
-            U, self._means(m, U), status, sol.obj_val + const, dt, sol.iterations, t_upd
+            U,
+            self._means(m, U),
+            status,
+            sol.obj_val + const,
+            dt,
+            sol.iterations,
+            t_upd,
+            violation=viol,
         )
 
     def _means(self, m, U) -> np.ndarray:
@@ -551,6 +613,9 @@ class CvxpyQP:
                 "max_iter": opts.max_iter,
             }
 
+    def reset(self) -> None:
+        """Nothing to forget: every solve is cold (``warm_start=False``)."""
+
     def solve(self, m, W, xd, u_prev) -> QPSolution:
         d = self.d
         self.m.value = m
@@ -562,7 +627,8 @@ class CvxpyQP:
             self.L.value = np.linalg.cholesky(W)
         t0 = time.perf_counter()
         try:
-            self.problem.solve(solver=self.solver, **self.solver_opts)
+            # no warm start: a solve must not depend on the previous one (reproducibility)
+            self.problem.solve(solver=self.solver, warm_start=False, **self.solver_opts)
             status = self.problem.status
         except cp.error.SolverError as exc:
             status = f"solver_error: {exc}"
@@ -581,7 +647,14 @@ class CvxpyQP:
         stats = self.problem.solver_stats
         reported = stats.solve_time if stats is not None and stats.solve_time else math.nan
         iters = stats.num_iters if stats is not None and stats.num_iters else 0
-        return QPSolution(U, means, status, obj, dt, iters, k=k, reported_time_s=reported)
+        viol = 0.0
+        if status != "optimal" and self.U.value is not None:
+            viol = max(
+                (float(np.max(c.violation())) for c in self.problem.constraints), default=0.0
+            )
+        return QPSolution(
+            U, means, status, obj, dt, iters, k=k, reported_time_s=reported, violation=viol
+        )
 
 
 def build_qp(scenario: Scenario, opts: EFEOptions) -> ClarabelQP | CvxpyQP:
@@ -637,6 +710,12 @@ class EFEPlanner(Planner):
                     f" {', '.join(cp.installed_solvers())}); `pip install pyscipopt` for SCIP",
                     field="mip_solver",
                 )
+            if o.budget is not None and o.integer != "exact":
+                raise ConfigError(
+                    "with a budget the one-hot simplex relaxation is not exact"
+                    " (it can split z between two k): use integer = 'exact'",
+                    field="integer",
+                )
             costs = np.asarray(scenario.sensing_cost(kvals), dtype=float)
             self.qp = CvxpyQP(data, onehot=(kvals, costs, o.budget, o.integer == "exact"))
         else:
@@ -679,6 +758,7 @@ class EFEPlanner(Planner):
 
     def reset(self, rng=None):
         super().reset(rng)
+        self.qp.reset()  # a run must not depend on the runs before it
         self._u_prev = np.zeros(NU)
 
     def plan(self, belief: Belief, step: int) -> Plan:
@@ -687,9 +767,16 @@ class EFEPlanner(Planner):
         m, W = belief.mean, belief.cov
         sol = self.qp.solve(m, W, xd, self._u_prev)
         status, U = sol.status, sol.u
-        if status != "optimal" or not np.all(np.isfinite(U)):
-            U = _clip_box(
-                self._fallback.unconstrained(m, W, xd, self._u_prev), self.options.input_box
+        finite = bool(np.all(np.isfinite(U)))
+        if status == "optimal_inaccurate" and finite and sol.violation <= INACCURATE_MAX_VIOLATION:
+            status = "inaccurate"  # Clarabel's reduced tolerances met and feasible: apply it
+        elif status != "optimal" or not finite:
+            o = self.options
+            U = _clip_inputs(
+                self._fallback.unconstrained(m, W, xd, self._u_prev),
+                o.input_box,
+                o.rate_box,
+                self._u_prev,
             )
             status = f"fallback:{status}"
         self._u_prev = U[0].copy()
@@ -705,7 +792,6 @@ class EFEPlanner(Planner):
         if self.sensing is not None:  # the sensing block shares no variable with u
             res = self.sensing.solve(W)
             kseq = np.rint(res.k).astype(int)  # "relaxed" plans real k: apply the nearest
-            objective += res.objective
             solve_time += res.solve_time_s
             bound, gap, nodes = res.bound, res.gap, res.nodes
             info.update(

@@ -44,8 +44,14 @@ The sensing program is
   :math:`f(\hat s) + \min_{s \in X} \nabla f(\hat s)^\top (s - \hat s)`, valid for any
   :math:`\hat s` (closed form on a box, a fractional knapsack with the budget).
 * ``"clarabel"`` -- the LMI program of SPEC 4.2 solved by Clarabel through cvxpy (DPP, built
-  once, congruence-scaled by :math:`Q^{1/2}`); bound = its value less the solver's gap
-  tolerance (or the certificate above at the conic solution, if larger).
+  once, congruence-scaled by :math:`Q^{1/2}`); bound = the larger of the certificate above
+  at the conic solution and at that solution polished by the Newton iteration (the conic value
+  itself is accurate only to the solver's tolerances, so it is not used as a bound; the
+  certificate at the raw conic point loses about ``|grad f| x box width`` to the
+  interior-point accuracy of ``s``).
+
+On one-step-wide intervals the integer search replaces ``J_s`` by its chord through the two
+admissible points (valid and tighter, see ``_chords``); ``integer = "relaxed"`` does not.
 
 Integer schedules come from rounding + local search (``"round"``) or a best-first branch and
 bound on the ``k``-intervals (``"exact"``).
@@ -510,6 +516,11 @@ class CoupledSensing:
                 if fc[j] >= fl:
                     break
             s = cand[j]
+        else:  # max_iter reached right after a step: f, g, H belong to the previous point
+            f, g, Hn = self._fgh(W, s, nonfixed, sep)
+            gl = g + lin
+            H = np.zeros((N, N))
+            H[np.ix_(nonfixed, nonfixed)] = Hn
         free = ~fixed & ~((s <= lo) & (gl > 0)) & ~((s >= hi) & (gl < 0))
         fi = np.flatnonzero(free)
         Hf = H[np.ix_(fi, fi)]
@@ -518,7 +529,8 @@ class CoupledSensing:
     def _riccati_relax(self, W, kl, kh, s0=None):
         """Riccati backend on the node ``[kl, kh]``; returns ``(s, bound, status)``."""
         lo, hi = kl**2, kh**2
-        sep = self._chords(kl, kh) if self.chords else None
+        # chords tighten integer searches; "relaxed" asks for the continuous relaxation itself
+        sep = self._chords(kl, kh) if self.chords and self.integer != "relaxed" else None
         if s0 is None:
             s0 = np.full(self.N, self.beta / self.alpha)
         if self.budget is None:
@@ -680,10 +692,9 @@ class CoupledSensing:
             :math:`f(\hat s) + \min_{s \in X} \nabla f(\hat s)^\top (s - \hat s)`, with ``X``
             the box and (with a budget) the secant budget
             :math:`\sum_\tau k_{l,\tau} + (s_\tau - k_{l,\tau}^2)/(k_{l,\tau} + k_{h,\tau})
-            \le b`; ``inf`` on an infeasible node. With ``backend="clarabel"`` the larger of
-            that certificate at the conic solution and the conic value less Clarabel's
-            duality-gap tolerance (``tol_gap_abs + tol_gap_rel |value|``): the certificate
-            alone loses ``|grad f| * box width`` to the interior-point accuracy of ``s``.
+            \le b`; ``inf`` on an infeasible node. With ``backend="clarabel"``, the larger
+            of that certificate at the conic solution and at the conic solution polished by
+            the Newton iteration (both valid).
         status : str
             ``"optimal"``, ``"infeasible"``, or ``"<clarabel status>_riccati_fallback"``.
         solve_time : float
@@ -710,9 +721,16 @@ class CoupledSensing:
                     c = 1.0 / (kl + kh)
                     r = self.budget - float(np.sum(kl - c * kl**2))
                     lb = _box_certificate(f[0], g[0], s, lo, hi, c, r)
-                cfg = self.clarabel_settings
-                margin = cfg.get("tol_gap_abs", 1e-8) + cfg.get("tol_gap_rel", 1e-8) * abs(value)
-                return s, max(lb, value - margin), "optimal", dt
+                # only convexity certificates are certified bounds (the conic value less the
+                # solver's gap tolerance can exceed the true minimum); the one at the conic
+                # point loses |grad f| x width to the interior-point accuracy of s, so also
+                # polish s by the Newton iteration started there and keep the larger one
+                t0 = time.perf_counter()
+                s_p, lb_p, st_p = self._riccati_relax(W, kl, kh, s)
+                dt += time.perf_counter() - t0
+                if st_p == "optimal" and lb_p > lb:
+                    return s_p, lb_p, "optimal", dt
+                return s, lb, "optimal", dt
             self.fallbacks += 1
             t0 = time.perf_counter()
             s, lb, st = self._riccati_relax(W, kl, kh, s0)
