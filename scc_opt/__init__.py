@@ -5,7 +5,7 @@ Data flow: :mod:`~scc_opt.model` -> :mod:`~scc_opt.inference` ->
 :mod:`~scc_opt.experiments` -> :mod:`~scc_opt.cli`.
 """
 
-from .errors import ConfigError, SolverError
+from .errors import ConfigError
 from .experiments import Experiment, load_experiment, run_experiment, summarize
 from .inference import Belief, free_energy, gaussian_vfe, predict, update
 from .model import (
@@ -24,12 +24,18 @@ from .planning import (
     load_planner_spec,
     planner_types,
 )
+from .planning.qp import EFEOptions, EFEPlanner
+from .planning.sensing import CoupledSensing, SensingResult
 from .simulation import Run, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Belief",
+    "CoupledSensing",
+    "EFEOptions",
+    "EFEPlanner",
+    "SensingResult",
     "ConfigError",
     "Dynamics",
     "Experiment",
@@ -40,7 +46,6 @@ __all__ = [
     "Run",
     "Scenario",
     "SensingModel",
-    "SolverError",
     "Trajectory",
     "free_energy",
     "gaussian_vfe",

@@ -7,7 +7,7 @@ says what was expected. The CLI prints it on one line and exits with code 2.
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "SolverError"]
+__all__ = ["ConfigError"]
 
 
 class ConfigError(ValueError):
@@ -40,7 +40,3 @@ class ConfigError(ValueError):
         if self.source:
             return self
         return ConfigError(self.reason, field=self.field, source=source)
-
-
-class SolverError(RuntimeError):
-    """A solver could not be called at all (not a non-optimal status: those are reported)."""

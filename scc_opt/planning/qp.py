@@ -60,7 +60,7 @@ from ..model import NU, NX, Scenario
 from ..validation import as_choice, as_int, as_pd_matrix, as_positive
 from .base import Plan, Planner, PlannerOptions, register
 
-__all__ = ["EFEOptions", "EFEPlanner", "QPSolution", "ClarabelQP", "CvxpyQP", "build_qp"]
+__all__ = ["EFEOptions", "EFEPlanner", "QPSolution", "ClarabelQP", "CvxpyQP"]
 
 # Clarabel status -> our status (cvxpy's names where they exist)
 _STATUS = {
@@ -655,11 +655,6 @@ class CvxpyQP:
         return QPSolution(
             U, means, status, obj, dt, iters, k=k, reported_time_s=reported, violation=viol
         )
-
-
-def build_qp(scenario: Scenario, opts: EFEOptions) -> ClarabelQP | CvxpyQP:
-    data = _Data(scenario, opts)
-    return ClarabelQP(data) if opts.backend == "clarabel" else CvxpyQP(data)
 
 
 @register
