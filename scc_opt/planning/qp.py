@@ -336,28 +336,21 @@ class ClarabelQP:
                 r[xo(t) + comp] = 1.0
             return r
 
-        box = opts.input_box
-        if box is not None:
+        # input rows: sgn * u_t[c] <= box[c], and sgn * (u_t[c] - u_{t-1}[c]) <= rate[c]
+        for kind, lims in (("box", opts.input_box), ("rate", opts.rate_box)):
+            if lims is None:
+                continue
             for t in range(N):
                 for c in range(NU):
-                    if np.isfinite(box[c]):
-                        for sgn in (1.0, -1.0):
-                            r = np.zeros(n)
-                            r[self.iu + NU * t + c] = sgn
-                            ineq.append(r)
-                            self._ineq_kind.append(("box", box[c]))
-        rate = opts.rate_box
-        if rate is not None:
-            for t in range(N):
-                for c in range(NU):
-                    if np.isfinite(rate[c]):
-                        for sgn in (1.0, -1.0):
-                            r = np.zeros(n)
-                            r[self.iu + NU * t + c] = sgn
-                            if t > 0:
-                                r[self.iu + NU * (t - 1) + c] = -sgn
-                            ineq.append(r)
-                            self._ineq_kind.append(("rate", rate[c], t, c, sgn))
+                    if not np.isfinite(lims[c]):
+                        continue
+                    for sgn in (1.0, -1.0):
+                        r = np.zeros(n)
+                        r[self.iu + NU * t + c] = sgn
+                        if kind == "rate" and t > 0:
+                            r[self.iu + NU * (t - 1) + c] = -sgn
+                        ineq.append(r)
+                        self._ineq_kind.append((kind, lims[c], t, c, sgn))
         if opts.rho_min is not None:
             for t in range(1, N + 1):
                 ineq.append(-mean_row(t, 0))  # -mu_t[0] <= -rho_min (+ Phi m part)
