@@ -1,0 +1,44 @@
+"""Every shipped experiment reproduces the numbers pinned before the planning redesign.
+
+The snapshot (``tests/data/regression_snapshot.json``) was written by
+``tests/data/make_regression_snapshot.py`` from the tree as it stood before the planning
+package was split (2 seeds x 30 steps of each shipped experiment). Costs must agree to
+1e-12 relative (float order may change), statuses exactly.
+"""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).resolve().parent / "data"
+SNAP = json.loads((DATA / "regression_snapshot.json").read_text())
+
+
+def _generator():
+    spec = importlib.util.spec_from_file_location(
+        "make_regression_snapshot", DATA / "make_regression_snapshot.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def current():
+    return _generator().snapshot()
+
+
+@pytest.mark.parametrize("experiment", sorted(SNAP["experiments"]))
+def test_experiment_matches_snapshot(current, experiment):
+    want = SNAP["experiments"][experiment]
+    got = current["experiments"][experiment]
+    assert [(r["row"], r["seed"]) for r in got] == [(r["row"], r["seed"]) for r in want]
+    for g, w in zip(got, want, strict=True):
+        for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
+            np.testing.assert_allclose(
+                g[metric], w[metric], rtol=1e-12, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
+            )
+        assert g["status_counts"] == w["status_counts"], g["row"]
