@@ -24,18 +24,26 @@ from .planning import (
     load_planner_spec,
     planner_types,
 )
-from .planning.qp import EFEOptions, EFEPlanner
-from .planning.sensing import CoupledSensing, SensingResult
+from .planning.control import ConstraintSet, ControlOptions, StageConstraint
+from .planning.efe import EFEOptions, EFEPlanner
+from .planning.onehot import OneHotOptions, OneHotPlanner
+from .planning.sensing import CoupledSensing, SensingOptions, SensingResult
 from .simulation import Run, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Belief",
+    "ConstraintSet",
+    "ControlOptions",
     "CoupledSensing",
     "EFEOptions",
     "EFEPlanner",
+    "OneHotOptions",
+    "OneHotPlanner",
+    "SensingOptions",
     "SensingResult",
+    "StageConstraint",
     "ConfigError",
     "Dynamics",
     "Experiment",

@@ -15,7 +15,6 @@ slow machine.
 from __future__ import annotations
 
 import json
-import math
 import platform
 import sys
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .model import Scenario
+from .planning.base import Planner
 from .planning.config import PlannerSpec, config_dirs, load_planner_spec
 from .simulation import simulate
 
@@ -38,31 +38,39 @@ def shipped_planner_names() -> list[str]:
     return names
 
 
-def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int) -> dict:
-    """Latency statistics of one planner spec (see module doc)."""
-    planner = spec.build(scenario)
-    plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
-    orig = planner.plan
-    run_upd: list[float] = []
-    run_rep: list[float] = []
-    rep_t = []
+class _Recorder(Planner):
+    """Wraps a planner and keeps the typed timing fields of every :class:`Plan` it returns."""
 
-    def timed(belief, step):
-        p = orig(belief, step)
-        run_upd.append(p.info.get("update_time_s", 0.0))
-        run_rep.append(p.info.get("clarabel_reported_time_s", math.nan))
+    def __init__(self, inner: Planner):
+        super().__init__(inner.scenario, inner.options, inner.name)
+        self.inner = inner
+        self.update_s: list[float] = []
+        self.reported_s: list[float] = []
+
+    def reset(self, rng=None):
+        self.inner.reset(rng)
+        self.update_s.clear()
+        self.reported_s.clear()
+
+    def plan(self, belief, step):
+        p = self.inner.plan(belief, step)
+        self.update_s.append(p.update_time_s)
+        self.reported_s.append(p.reported_solve_time_s)
         return p
 
-    planner.plan = timed
+
+def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int) -> dict:
+    """Latency statistics of one planner spec (see module doc)."""
+    planner = _Recorder(spec.build(scenario))
+    plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
+    rep_t = []
     for seed in range(repeat):
-        run_upd.clear()
-        run_rep.clear()
         run = simulate(scenario, planner, seed=seed, steps=steps)
         # the first step of a run includes the solver's setup: leave it out
         plan_t.append(run.plan_times[1:])
         solve_t.append(run.solve_times[1:])
-        upd_t.append(np.array(run_upd[1:]))
-        rep_t.append(np.array(run_rep[1:]))
+        upd_t.append(np.array(planner.update_s[1:]))
+        rep_t.append(np.array(planner.reported_s[1:]))
         nodes.append(run.nodes[1:])
         gaps.append(run.gaps[1:])
     plan_ms = np.concatenate(plan_t) * 1e3

@@ -43,6 +43,7 @@ __all__ = [
     "GoalPrior",
     "Trajectory",
     "Scenario",
+    "MeasurementStructure",
     "load_scenario",
     "SCENARIO_NAMES",
     "SCENARIO_OVERRIDES",
@@ -177,6 +178,33 @@ class SensingModel:
         r""":math:`\log\det R(k) = \log\sigma_r^2(k) + \log\sigma_\theta^2`."""
         return np.log(self.sigma_r2(k)) + math.log(self.sigma_theta2)
 
+    def measurement_structure(self) -> MeasurementStructure:
+        """Which measurement the subcarriers act on (design.md, "Sensing model")."""
+        return MeasurementStructure(
+            C=Dynamics().C, k_row=0, fixed_row=1, fixed_variance=self.sigma_theta2
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class MeasurementStructure:
+    r"""The measurement model as the sensing program reads it.
+
+    ``y = C x + v``, ``v ~ N(0, R(s))`` with ``R`` diagonal:
+    ``R[k_row, k_row] = 1 / (a s)`` (``s = k^2``, ``a`` the information coefficient, possibly
+    one per planned step) and ``R[fixed_row, fixed_row] = fixed_variance``.
+
+    Attributes
+    ----------
+    C : ndarray, shape (2, 4)
+    k_row, fixed_row : int
+    fixed_variance : float
+    """
+
+    C: np.ndarray
+    k_row: int
+    fixed_row: int
+    fixed_variance: float
+
 
 @dataclass(frozen=True, eq=False)
 class GoalPrior:
@@ -299,9 +327,28 @@ class Scenario:
         k = np.asarray(k, dtype=float)
         return self.goal.alpha * k**2 + self.goal.beta * self.sensing.log_det_R(k)
 
-    def k_star(self) -> int:
-        """Paper's sensing rule: ``argmin_{k in 1..K} J_s(k)`` (smallest k on ties)."""
-        ks = np.arange(1, self.sensing.K + 1)
+    def sensing_cost_s(self, s, info_coeff=None) -> np.ndarray | float:
+        r"""``J_s`` in ``s = k^2`` coordinates (design.md, "Sensing model"):
+        :math:`\alpha s - \beta\log s + \beta(\log\sigma_\theta^2 - \log a)`.
+
+        ``info_coeff`` is ``a`` (default the model's), a scalar or an array broadcasting
+        against ``s``. Equal to :meth:`sensing_cost` at ``s = k^2``.
+        """
+        g = self.goal
+        return g.alpha * s - g.beta * np.log(s) + self.sensing_cost_s_const(info_coeff)
+
+    def sensing_cost_s_const(self, info_coeff=None) -> np.ndarray | float:
+        r"""The constant :math:`\beta(\log\sigma_\theta^2 - \log a)` of :meth:`sensing_cost_s`."""
+        a = self.sensing.info_coeff if info_coeff is None else info_coeff
+        log_s2 = math.log(self.sensing.sigma_theta2)
+        if np.ndim(a) == 0:
+            return self.goal.beta * (log_s2 - math.log(float(a)))
+        return self.goal.beta * (log_s2 - np.log(np.asarray(a, dtype=float)))
+
+    def k_star(self, k_min: int = 1, k_max: int | None = None) -> int:
+        """Paper's sensing rule: ``argmin_{k in k_min..k_max} J_s(k)`` (smallest k on ties;
+        ``k_max`` defaults to ``K``)."""
+        ks = np.arange(k_min, (self.sensing.K if k_max is None else k_max) + 1)
         return int(ks[np.argmin(self.sensing_cost(ks))])
 
     def replace(self, **overrides) -> Scenario:

@@ -73,7 +73,7 @@ def _params(p: dict) -> str:
 
 
 def known_discrepancies(exp: Experiment) -> list[str]:
-    """Known differences between the paper and what we can reproduce (SPEC sec. 1)."""
+    """Known differences between the paper and what we can reproduce (design.md, "Reproduction")."""
     sc = exp.scenario
     ks = np.arange(1, sc.sensing.K + 1)
     js = sc.sensing_cost(ks)

@@ -1,10 +1,13 @@
-"""The coupled planner: EFE QP for u plus the coupled sensing program for k (issue 4)."""
+"""The coupled planner: EFE QP for u plus the coupled sensing program for k.
+
+design.md, "Coupled sensing".
+"""
 
 import numpy as np
 import pytest
 
 from scc_opt import Belief, load_experiment, load_planner, load_scenario, run_experiment, summarize
-from scc_opt.planning.qp import EFEOptions, EFEPlanner
+from scc_opt.planning.efe import EFEOptions, EFEPlanner
 from scc_opt.planning.sensing import CoupledSensing
 
 from .conftest import random_belief
@@ -89,7 +92,7 @@ def test_budget_and_bounds_hold_in_closed_loop(paper):
 
 
 def test_coupled_beats_the_paper_rule_where_estimation_is_expensive():
-    """Acceptance (issue 4): alpha = 1e-1, 20 seeds, paired over the same disturbances."""
+    """Coupled beats the paper's rule at alpha = 1e-1, 20 seeds, paired disturbances."""
     exp = load_experiment("coupled-alpha-sweep")
     rows = tuple(r for r in exp.rows if r.params["alpha"] == 1e-1)
     assert [r.planner.name for r in rows] == ["aif-one-step", "efe-n10", "coupled-n10"]

@@ -1,19 +1,19 @@
-"""The paper's sensing rule as the literal joint program over u and one-hot k (issue 4.2)."""
+"""The paper's sensing rule as the literal joint program over u and one-hot k (design.md,
+"The one-hot joint program")."""
 
 import numpy as np
 import pytest
 
 from scc_opt import ConfigError, load_scenario
 from scc_opt.planning.closed_form import aif_control
-from scc_opt.planning.qp import EFEOptions, EFEPlanner
+from scc_opt.planning.efe import EFEOptions, EFEPlanner
+from scc_opt.planning.onehot import OneHotOptions, OneHotPlanner
 
 from .conftest import random_belief
 
 
 def onehot(sc, integer, **kw):
-    return EFEPlanner(
-        sc, EFEOptions(backend="cvxpy", formulation="one-hot", integer=integer, tol=1e-10, **kw)
-    )
+    return OneHotPlanner(sc, OneHotOptions(integer=integer, tol=1e-10, **kw))
 
 
 @pytest.mark.parametrize("integer, u_tol", [("relaxed", 1e-7), ("exact", 2e-3)])
@@ -58,14 +58,13 @@ def test_one_hot_budget_is_solved_exactly():
 
 def test_one_hot_needs_cvxpy_backend_and_goal_prior():
     sc = load_scenario("paper")
-    with pytest.raises(ConfigError, match="set backend = 'cvxpy'"):
+    with pytest.raises(ConfigError, match="backend must be 'cvxpy'"):
+        OneHotPlanner(sc, OneHotOptions(backend="clarabel"))
+    with pytest.raises(ConfigError, match="use type = 'onehot'"):
         EFEPlanner(sc, EFEOptions(formulation="one-hot"))
     with pytest.raises(ConfigError, match="not installed"):
-        EFEPlanner(
-            sc,
-            EFEOptions(
-                formulation="one-hot", backend="cvxpy", integer="exact", mip_solver="NOSUCH"
-            ),
-        )
+        OneHotPlanner(sc, OneHotOptions(integer="exact", mip_solver="NOSUCH"))
+    with pytest.raises(ConfigError, match="integer = 'exact'"):
+        OneHotOptions(budget=10)
     with pytest.raises(ConfigError, match="field 'budget'"):
         EFEPlanner(sc, EFEOptions(budget=10))

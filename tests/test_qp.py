@@ -1,4 +1,7 @@
-"""The N-step EFE / certainty-equivalent QP planners (SPEC 4.1, 4.3)."""
+"""The N-step EFE / certainty-equivalent QP planners.
+
+design.md, "The N-step control QP" and "Constraints".
+"""
 
 import warnings
 
@@ -8,7 +11,7 @@ from scipy.linalg import solve_discrete_are
 
 from scc_opt import Belief, ConfigError, Scenario, load_planner, load_scenario, simulate
 from scc_opt.planning.closed_form import aif_control
-from scc_opt.planning.qp import EFEOptions, EFEPlanner
+from scc_opt.planning.efe import EFEOptions, EFEPlanner
 
 from .conftest import random_belief, random_spd
 
@@ -20,7 +23,7 @@ def make(sc, **kw):
 
 
 def dense_solution(sc, m, W, step, N, objective="efe", Qf=None):
-    """SPEC 4.1's dense form, solved with numpy (independent of the planner)."""
+    """The dense form (design.md, "The N-step control QP"), in numpy, apart from the planner."""
     d, g = sc.dynamics, sc.goal
     A, B, Q = d.A, d.B, d.Q
     Phi = np.vstack([np.linalg.matrix_power(A, t + 1) for t in range(N)])

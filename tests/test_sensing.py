@@ -1,4 +1,4 @@
-"""Tests of the coupled N-step sensing program (scc_opt.planning.sensing, SPEC 4.2).
+"""Tests of the coupled N-step sensing program (design.md, "Coupled sensing").
 
 Reference quantities (Kalman covariances, LQR weights, brute-force optima) are computed here
 independently of the module: covariance form of the Kalman update with the Joseph form, and
@@ -78,15 +78,17 @@ def brute_force(sc, W, N, budget=None):
 def test_problem_is_dpp():
     sc = Scenario.paper()
     assert CoupledSensing(sc, 4).problem.is_dpp()
-    assert CoupledSensing(sc, 3, budget=90, bound="clarabel").problem.is_dpp()
+    assert CoupledSensing(sc, 3, budget=90, relaxation="clarabel").problem.is_dpp()
 
 
 def test_sensing_cost_constant_matches_scenario():
     sc = load_scenario("paper", alpha=1e-2)
     cs = CoupledSensing(sc, 1)
     k = np.arange(1, sc.sensing.K + 1, dtype=float)
-    mine = cs.alpha * k**2 - cs.beta * np.log(k**2) + cs.const
+    # the program's separable term in s = k^2 equals the model's J_s(k)
+    mine = cs.objective_model.sep_terms(k[None, :] ** 2)[0]
     np.testing.assert_allclose(mine, sc.sensing_cost(k), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(sc.sensing_cost_s(k**2), sc.sensing_cost(k), rtol=1e-13, atol=1e-13)
 
 
 def test_gammas_match_reference_and_factor():
@@ -147,7 +149,7 @@ def test_gradient_matches_central_differences():
 def test_clarabel_relaxation_is_tight(N):
     rng = np.random.default_rng(100 + N)
     sc = Scenario.paper()
-    cs = CoupledSensing(sc, N, bound="clarabel")
+    cs = CoupledSensing(sc, N, relaxation="clarabel")
     for W in (np.array(sc.dynamics.Q), spd(rng), spd(rng, 1e-3, 1e-2)):
         s, value, status, _ = cs.relax_conic(W)
         assert status == "optimal"
@@ -189,7 +191,7 @@ def test_exact_matches_brute_force(N, bound, chords):
     rng = np.random.default_rng(20 + N)
     for alpha in ALPHAS:
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(sc, N, bound=bound, tol=1e-11, chords=chords)
+        cs = CoupledSensing(sc, N, relaxation=bound, tol=1e-11, chords=chords)
         for W in (spd(rng), spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N)
             res = cs.solve(W)
@@ -210,7 +212,7 @@ def test_exact_with_budget_matches_brute_force(N, budget, bound):
     rng = np.random.default_rng(40 + N)
     for alpha in (1e-3, 1e-2):
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(sc, N, budget=budget, bound=bound, tol=1e-11)
+        cs = CoupledSensing(sc, N, budget=budget, relaxation=bound, tol=1e-11)
         for W in (spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N, budget=budget)
             res = cs.solve(W)
@@ -255,7 +257,7 @@ def test_node_limit_reports_incumbent_and_gap():
 
 def test_clarabel_failure_falls_back_to_riccati(monkeypatch):
     sc = load_scenario("paper", K=8, alpha=1e-2)
-    cs = CoupledSensing(sc, 2, bound="clarabel", tol=1e-11)
+    cs = CoupledSensing(sc, 2, relaxation="clarabel", tol=1e-11)
     monkeypatch.setattr(cs, "relax_conic", lambda W, kl, kh: (None, np.nan, "solver_error", 0.0))
     W = np.array(sc.dynamics.Q)
     with warnings.catch_warnings():
@@ -283,8 +285,10 @@ def test_argument_errors():
         CoupledSensing(sc, 3, k_min=4, budget=11)
     with pytest.raises(ConfigError, match="integer"):
         CoupledSensing(sc, 2, integer="heuristic")
-    with pytest.raises(ConfigError, match="bound"):
-        CoupledSensing(sc, 2, bound="gurobi")
+    with pytest.raises(ConfigError, match="relaxation"):
+        CoupledSensing(sc, 2, relaxation="gurobi")
+    with pytest.warns(DeprecationWarning, match="bound"):  # the old name still works
+        assert CoupledSensing(sc, 2, bound="clarabel").relaxation == "clarabel"
     cs = CoupledSensing(sc, 2)
     with pytest.raises(ConfigError, match="W"):
         cs.solve(-np.eye(4))

@@ -30,7 +30,7 @@ OPTIMAL_STATUSES = ("optimal", "closed_form")
 
 @dataclass(frozen=True, eq=False)
 class Plan:
-    """Result of one planning step.
+    """Result of one planning step (design.md, "Planner protocol").
 
     Attributes
     ----------
@@ -53,6 +53,12 @@ class Plan:
         What produced the plan (``"closed-form"``, ``"clarabel"``, ``"cvxpy+CLARABEL"``...).
     solve_time_s : float
         Wall time spent in the solver call(s) proper, in seconds.
+    update_time_s : float
+        Wall time of the solver's data update (Clarabel ``update``), 0 where none.
+    reported_solve_time_s : float
+        The solver's self-reported time (cvxpy backend), NaN where none.
+    iterations : int
+        Solver iterations of the control program (0 for closed forms).
     bound : float
         Certified lower bound of the (integer) sensing program (NaN where not applicable).
     gap : float
@@ -69,6 +75,9 @@ class Plan:
     objective: float = math.nan
     solver: str = "closed-form"
     solve_time_s: float = 0.0
+    update_time_s: float = 0.0
+    reported_solve_time_s: float = math.nan
+    iterations: int = 0
     bound: float = math.nan
     gap: float = math.nan
     nodes: int = 0

@@ -1,4 +1,5 @@
-r"""The paper's one-step planner in closed form, and the baselines (SPEC 3 and 5).
+r"""The paper's one-step planner in closed form, and the baselines (design.md, "The paper's one-step
+planner" and "Baselines").
 
 One-step AIF control (paper Sec. 4.2.1, the mode of the control belief):
 

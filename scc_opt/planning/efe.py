@@ -1,0 +1,118 @@
+r"""The ``efe`` planner: an N-step control QP composed with a sensing rule.
+
+design.md, sections "The N-step control QP", "Sensing rules" and "Statuses and fallback".
+
+Each step: the control backend solves the QP for ``u_{t..t+N-1}`` from the belief; the rule
+(goal-prior or coupled) plans ``k_{t+1..t+N}`` from the covariance; they share no variable.
+
+Statuses and fallback. ``optimal``: the backend solved the QP. ``inaccurate``: the solver
+returned ``optimal_inaccurate`` and the point violates no constraint by more than
+:data:`~scc_opt.planning.control.solution.INACCURATE_MAX_VIOLATION` (1e-6); that point is
+applied. Anything else gives ``fallback:<status>``: ``u`` is the unconstrained optimum of
+the same objective, clipped step by step to the input box and to ``u_{t-1} +- rate`` (so
+the actuator and rate limits still hold; the state constraints may not). A coupled rule
+that stops short of optimal turns an ``optimal`` control status into ``sensing:<status>``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..inference import Belief
+from .base import Plan, Planner, PlannerOptions, register
+from .control.loop import ControlLoop
+from .control.options import ControlOptions
+from .sensing.options import SensingOptions, resolve_k_max
+from .sensing.rules import make_rule
+
+__all__ = ["EFEOptions", "EFEPlanner"]
+
+
+@dataclass(frozen=True)
+class EFEOptions(ControlOptions, SensingOptions, PlannerOptions):
+    """Options of the ``efe`` planner: :class:`ControlOptions` and :class:`SensingOptions`
+    (flat TOML keys; see those classes)."""
+
+    formulation: str | None = None  # removed: the one-hot program is the "onehot" type
+
+    def __post_init__(self):
+        if self.formulation is not None:
+            raise ConfigError(
+                "the one-hot joint program is its own planner type: use type = 'onehot'",
+                field="formulation",
+            )
+        ControlOptions.__post_init__(self)
+        SensingOptions.__post_init__(self)
+        self.check_unused()
+
+    @property
+    def control(self) -> ControlOptions:
+        return self.control_options()
+
+    @property
+    def sensing_rule(self) -> SensingOptions:
+        return self.sensing_options()
+
+
+@register
+class EFEPlanner(Planner):
+    """N-step EFE / certainty-equivalent QP planner with a goal-prior or coupled rule."""
+
+    type_name = "efe"
+    Options = EFEOptions
+
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        o = self.options
+        self.k_max = resolve_k_max(scenario, o.k_min, o.k_max)
+        if o.budget is not None and o.budget < o.k_min * o.horizon:
+            raise ConfigError(
+                f"infeasible budget: {o.budget} < k_min * horizon = {o.k_min * o.horizon}",
+                field="budget",
+            )
+        self.control = ControlLoop(scenario, o.control)
+        self.rule = make_rule(scenario, o.sensing_rule, o.horizon, self.k_max, self.terminal_Q)
+
+    @property
+    def terminal_Q(self) -> np.ndarray:
+        return self.control.problem.Qs[-1]
+
+    @property
+    def qp(self):
+        """The control backend (``.problem`` is the cvxpy Problem for ``cvxpy``)."""
+        return self.control.backend
+
+    @property
+    def _u_prev(self) -> np.ndarray:
+        return self.control.u_prev
+
+    def reset(self, rng=None):
+        super().reset(rng)
+        self.control.reset()
+
+    def plan(self, belief: Belief, step: int) -> Plan:
+        U, status, sol = self.control.solve(belief, step)
+        dec = self.rule.decide(belief.cov)
+        if status == "optimal" and dec.status != "optimal":
+            status = f"sensing:{dec.status}"
+        info = {"planned_mean": sol.mean, **dec.info}
+        return Plan(
+            u=U[0],
+            k_next=dec.k[0],
+            u_sequence=U,
+            k_sequence=dec.k,
+            status=status,
+            objective=sol.objective,
+            solver=self.control.solver_name,
+            solve_time_s=sol.solve_time_s + dec.solve_time_s,
+            update_time_s=sol.update_time_s,
+            reported_solve_time_s=sol.reported_time_s,
+            iterations=sol.iterations,
+            bound=dec.bound,
+            gap=dec.gap,
+            nodes=dec.nodes,
+            info=info,
+        )

@@ -1,0 +1,203 @@
+r"""The measurement information model of the coupled sensing program.
+
+design.md, sections "Sensing model" and "Coupled sensing". With ``s = k^2`` the measurement
+information is linear in ``s``:
+
+.. math::
+
+    R(s_\tau)^{-1} = \operatorname{diag}(a_\tau s_\tau,\ 1/\sigma_\theta^2), \qquad
+    J(s_\tau) = \alpha s_\tau - \beta \log s_\tau + \beta(\log\sigma_\theta^2 - \log a_\tau),
+
+with ``a_tau`` the information coefficient of the planned step (a scalar for a constant
+channel, one value per step otherwise). The planned measurements produce the posterior
+covariances (Kalman covariance recursion, gain form)
+
+.. math::
+
+    P_0 = W, \quad M_\tau = A P_{\tau-1} A^\top + Q, \quad
+    P_\tau = M_\tau - M_\tau C^\top (C M_\tau C^\top + R(s_\tau))^{-1} C M_\tau,
+
+and the program's objective is
+:math:`f(s) = \sum_\tau \operatorname{tr}(\Gamma_\tau P_\tau(s)) + J(s_\tau)`, convex in ``s``.
+All evaluations are batched: ``S`` has shape (M, N) for M schedules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import ConfigError
+from ...model import NX, Scenario
+
+__all__ = ["CovarianceObjective", "Chords", "CSTEP"]
+
+CSTEP = 1e-20  # complex-step size (exact to rounding, no cancellation)
+
+
+@dataclass(frozen=True, eq=False)
+class Chords:
+    """Chords of ``J`` on one-step-wide intervals (see :meth:`CovarianceObjective.chords`).
+
+    ``mask`` (N,) marks the coordinates replaced by ``icpt + slope * s``.
+    """
+
+    mask: np.ndarray
+    slope: np.ndarray
+    icpt: np.ndarray
+
+
+class CovarianceObjective:
+    r"""``f(s)``, its gradient and Hessian for one scenario, horizon and weights.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Dynamics ``A, Q``, the measurement structure, ``alpha``, ``beta``.
+    gammas : ndarray, shape (N, 4, 4)
+        The LQG weights ``Gamma_tau`` (:func:`~scc_opt.planning.riccati.finite_horizon_weights`).
+    info_coeff : float or ndarray of shape (N,), optional
+        ``a_tau`` (default: the model's constant ``a``).
+    """
+
+    def __init__(self, scenario: Scenario, gammas: np.ndarray, info_coeff=None):
+        dyn, goal = scenario.dynamics, scenario.goal
+        self.scenario = scenario
+        self.N = N = int(gammas.shape[0])
+        self.A = np.array(dyn.A)
+        self.Q = np.array(dyn.Q)
+        self.gammas = gammas
+        ms = scenario.sensing.measurement_structure()
+        C = np.asarray(ms.C)
+        if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
+            raise ConfigError(
+                "the coupled sensing program needs each measurement to read one state",
+                field="C",
+            )
+        self.ik = int(np.argmax(C[ms.k_row]))  # state read by the k-dependent measurement
+        self.jf = int(np.argmax(C[ms.fixed_row]))  # state read by the fixed measurement
+        self.sigma_f2 = float(ms.fixed_variance)
+        a = scenario.sensing.info_coeff if info_coeff is None else info_coeff
+        if np.ndim(a) == 0:
+            self.a = float(a)
+        else:
+            a = np.asarray(a, dtype=float)
+            if a.shape != (N,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise ConfigError(f"expected {N} positive numbers", field="info_coeff")
+            self.a = a
+        self.alpha = float(goal.alpha)
+        self.beta = float(goal.beta)
+        self.const = scenario.sensing_cost_s_const(self.a)
+        D = np.zeros((NX, NX))
+        D[self.jf, self.jf] = 1.0 / self.sigma_f2
+        self.D_fixed = D  # C' R^-1 C of the fixed measurement
+
+    def a_at(self, tau: int) -> float:
+        """``a_tau``."""
+        return self.a if np.ndim(self.a) == 0 else float(self.a[tau])
+
+    # ------------------------------------------------------------------ separable part
+    def sep_terms(self, S, sep: Chords | None = None):
+        """``J(s)`` per coordinate, (M, N), or on chord coordinates the chord of ``J``."""
+        terms = self.scenario.sensing_cost_s(S, self.a)
+        if sep is not None:
+            terms = np.where(sep.mask, sep.icpt + sep.slope * S, terms)
+        return terms
+
+    def chords(self, kl, kh) -> Chords | None:
+        r"""Chords of ``J`` on the coordinates whose interval is one step wide.
+
+        On ``k in {k_l, k_l + 1}`` the chord through ``(k_l^2, J)`` and ``((k_l+1)^2, J)``
+        equals ``J`` at both admissible points and is linear, so replacing ``J`` by it keeps a
+        valid, convex relaxation while removing ``J``'s curvature (design.md, "Branch and
+        bound"). Returns ``None`` if no interval is one step wide.
+        """
+        mask = (kh - kl) == 1
+        if not mask.any():
+            return None
+        lo, hi = kl**2, kh**2
+        jl = self.scenario.sensing_cost_s(lo, self.a)
+        jh = self.scenario.sensing_cost_s(hi, self.a)
+        slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
+        return Chords(mask, slope, jl - slope * lo)
+
+    # ------------------------------------------------------------------ recursion
+    def forward(self, W, S, keep=False, sep: Chords | None = None):
+        """Batched Kalman recursion; ``S`` (M, N) real or complex -> ``f`` (M,) and, with
+        ``keep``, the list of ``P_tau`` (M, 4, 4).
+
+        Gain form, 2x2 innovation inverse in closed form.
+        """
+        A, AT, Q = self.A, self.A.T, self.Q
+        ik, jf = self.ik, self.jf
+        M = S.shape[0]
+        P = np.broadcast_to(W, (M, NX, NX)).astype(S.dtype)
+        f = self.sep_terms(S, sep).sum(axis=1)
+        Ps = []
+        rinv = 1.0 / (self.a * S)  # R_kk(s) = 1 / (a s)
+        idx = [ik, jf]
+        for tau in range(self.N):
+            Mm = A @ P @ AT + Q  # M_tau = A P A' + Q
+            s11 = Mm[:, ik, ik] + rinv[:, tau]
+            s22 = Mm[:, jf, jf] + self.sigma_f2
+            s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
+            det = s11 * s22 - s12 * s12
+            Sinv = np.empty((M, 2, 2), dtype=S.dtype)  # (C M C' + R)^-1
+            Sinv[:, 0, 0] = s22 / det
+            Sinv[:, 1, 1] = s11 / det
+            Sinv[:, 0, 1] = Sinv[:, 1, 0] = -s12 / det
+            MC = Mm[:, :, :2] if idx == [0, 1] else Mm[:, :, idx]  # M C'
+            P = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
+            P = 0.5 * (P + P.transpose(0, 2, 1))
+            f = f + (self.gammas[tau] * P).sum(axis=(1, 2))  # + tr(Gamma_tau P_tau)
+            if keep:
+                Ps.append(P)
+        return f, Ps
+
+    def fg(self, W, S, sep: Chords | None = None):
+        """Batched objective and gradient: ``S`` (M, N) -> ``f`` (M,), ``g`` (M, N).
+
+        Uses ``dP_tau = T_tau dM_tau T_tau^T - a_tau P_tau e_k e_k^T P_tau ds_tau`` with
+        ``T_tau = P_tau M_tau^{-1} = I - P_tau C^T R^{-1} C``.
+        """
+        f, Ps = self.forward(W, S, keep=True, sep=sep)
+        A, AT = self.A, self.A.T
+        ik, jf = self.ik, self.jf
+        M = S.shape[0]
+        g = np.empty_like(S)
+        Pbar = np.zeros((M, NX, NX), dtype=S.dtype)
+        eye = np.eye(NX)
+        for tau in range(self.N - 1, -1, -1):
+            a = self.a_at(tau)
+            Pbar = Pbar + self.gammas[tau]
+            P = Ps[tau]
+            p1 = P[:, :, ik]
+            g[:, tau] = -a * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
+            if tau == 0:
+                break
+            T = np.broadcast_to(eye, (M, NX, NX)).astype(S.dtype)
+            T[:, :, ik] -= p1 * (a * S[:, tau])[:, None]
+            T[:, :, jf] -= P[:, :, jf] / self.sigma_f2
+            Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
+        dJ = self.alpha - self.beta / S  # J'(s)
+        if sep is None:
+            g += dJ
+        else:
+            g += np.where(sep.mask, sep.slope, dJ)
+        return f, g
+
+    def fgh(self, W, s, idx, sep: Chords | None = None):
+        """``f``, ``g`` (N,) and the Hessian block ``H[idx][:, idx]`` by complex step."""
+        if idx.size == 0:
+            f, g = self.fg(W, s[None, :], sep)
+            return float(f[0]), g[0], np.zeros((0, 0))
+        S = np.tile(s.astype(complex), (idx.size, 1))
+        S[np.arange(idx.size), idx] += 1j * CSTEP
+        f, g = self.fg(W, S, sep)
+        H = g.imag[:, idx] / CSTEP
+        return float(f.real[0]), g.real[0].copy(), 0.5 * (H + H.T)
+
+    def f_int(self, W, ks):
+        """Exact ``f`` for integer schedules ``ks`` (M, N) -> (M,)."""
+        return self.forward(W, np.asarray(ks, float) ** 2)[0]

@@ -1,0 +1,104 @@
+"""Options of the sensing rule of a planner (design.md, "Sensing rules"). TOML keys.
+
+sensing : ``"goal-prior"`` (the paper's rule, default) | ``"coupled"``
+k_min, k_max : per-step subcarrier bounds (default 1 and K)
+integer : ``"exact"`` | ``"round"`` | ``"relaxed"`` (default ``"round"``; coupled only)
+budget : total subcarriers over the planned N measurements (coupled only); it binds each
+    plan (a rolling budget): the applied k over N consecutive steps can exceed it
+relaxation : ``"riccati"`` (default) | ``"clarabel"`` -- how the coupled program's
+    relaxations are solved (``bound`` is the deprecated name of this key)
+node_limit, time_limit_s : branch-and-bound limits of ``integer = "exact"``
+sensing_tol : optimality tolerance of the integer search (absolute and relative)
+
+The options only the coupled program reads are validated for every planner, and must stay
+at their defaults with ``sensing = "goal-prior"`` (a planner accepts no option it ignores).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, fields
+
+from ...errors import ConfigError
+from ...validation import as_choice, as_int, as_positive
+from .program import INTEGER_MODES, RELAXATIONS
+
+__all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max"]
+
+SENSING_RULES = ("goal-prior", "coupled")
+#: options read only by the coupled rule
+COUPLED_ONLY = ("integer", "budget", "relaxation", "node_limit", "time_limit_s", "sensing_tol")
+#: largest node limit and time limit accepted
+MAX_NODES, MAX_TIME_S = 10**7, 3600.0
+
+
+@dataclass(frozen=True)
+class SensingOptions:
+    """Validated sensing-rule options (see the module docstring for the keys)."""
+
+    sensing: str = "goal-prior"
+    k_min: int = 1
+    k_max: int | None = None
+    integer: str = "round"
+    budget: int | None = None
+    relaxation: str = "riccati"
+    node_limit: int = 200
+    time_limit_s: float = 5.0
+    sensing_tol: float = 1e-7
+    bound: str | None = None  # deprecated alias of relaxation
+
+    def __post_init__(self):
+        s = object.__setattr__
+        if self.bound is not None:
+            warnings.warn(
+                "planner option 'bound' is deprecated; use 'relaxation'",
+                FutureWarning,
+                stacklevel=2,
+            )
+            s(self, "relaxation", self.bound)
+            s(self, "bound", None)
+        s(self, "sensing", as_choice("sensing", self.sensing, SENSING_RULES))
+        s(self, "integer", as_choice("integer", self.integer, INTEGER_MODES))
+        s(self, "relaxation", as_choice("relaxation", self.relaxation, RELAXATIONS))
+        s(self, "k_min", as_int("k_min", self.k_min, minimum=1))
+        if self.k_max is not None:
+            s(self, "k_max", as_int("k_max", self.k_max, minimum=self.k_min))
+        if self.budget is not None:
+            s(self, "budget", as_int("budget", self.budget, minimum=1))
+        s(self, "node_limit", as_int("node_limit", self.node_limit, minimum=1, maximum=MAX_NODES))
+        tl = as_positive("time_limit_s", self.time_limit_s)
+        if tl > MAX_TIME_S:
+            raise ConfigError(f"expected at most {MAX_TIME_S:g} s, got {tl:g}", "time_limit_s")
+        s(self, "time_limit_s", tl)
+        s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(SensingOptions) if f.name != "bound")
+
+    def sensing_options(self) -> SensingOptions:
+        """The sensing part alone (for subclasses that add other options)."""
+        return SensingOptions(**{n: getattr(self, n) for n in SensingOptions.field_names()})
+
+    def check_unused(self) -> None:
+        """With the goal-prior rule, every coupled-only option must be at its default."""
+        if self.sensing == "coupled":
+            return
+        defaults = SensingOptions()
+        for name in COUPLED_ONLY:
+            if getattr(self, name) != getattr(defaults, name):
+                raise ConfigError(
+                    "only read with sensing = 'coupled' (the goal-prior rule ignores it)", name
+                )
+
+
+def resolve_k_max(scenario, k_min: int, k_max: int | None) -> int:
+    """``k_max`` (default ``K``), checked against ``1 <= k_min <= k_max <= K``."""
+    K = scenario.sensing.K
+    out = K if k_max is None else k_max
+    if out > K or k_min > out:
+        raise ConfigError(
+            f"expected 1 <= k_min <= k_max <= K = {K}, got k_min = {k_min}, k_max = {out}",
+            field="k_max",
+        )
+    return out

@@ -1,0 +1,94 @@
+r"""Sensing rules: what a planner does to choose ``k_{t+1..t+N}`` (design.md, "Sensing
+rules"). A planner composes one control program with one rule; the rule's answer shares no
+variable with the control QP.
+
+* :class:`GoalPriorRule` -- the paper's rule, ``k* = argmin J_s(k)`` within
+  ``[k_min, k_max]``, every step.
+* :class:`CoupledRule` -- the coupled sensing program
+  (:class:`~scc_opt.planning.sensing.program.CoupledSensing`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...model import Scenario
+from .program import CoupledSensing
+
+__all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule"]
+
+
+@dataclass(frozen=True, eq=False)
+class SensingDecision:
+    """A rule's planned ``k`` (N,) int with its diagnostics (NaN/0 where not applicable)."""
+
+    k: np.ndarray
+    status: str = "optimal"
+    objective: float = math.nan
+    bound: float = math.nan
+    gap: float = math.nan
+    nodes: int = 0
+    solve_time_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+class GoalPriorRule:
+    """``k* = argmin_{k in [k_min, k_max]} J_s(k)`` for every planned step."""
+
+    def __init__(self, scenario: Scenario, horizon: int, k_min: int, k_max: int):
+        self.k_star = scenario.k_star(k_min, k_max)
+        self._k = np.full(horizon, self.k_star)
+
+    def decide(self, W) -> SensingDecision:
+        return SensingDecision(self._k.copy())
+
+
+class CoupledRule:
+    """The coupled program; ``relaxed`` schedules are applied at the nearest integer."""
+
+    def __init__(self, program: CoupledSensing):
+        self.program = program
+
+    def decide(self, W) -> SensingDecision:
+        res = self.program.solve(W)
+        return SensingDecision(
+            k=np.rint(res.k).astype(int),
+            status=res.status,
+            objective=res.objective,
+            bound=res.bound,
+            gap=res.gap,
+            nodes=res.nodes,
+            solve_time_s=res.solve_time_s,
+            info={
+                "sensing_objective": res.objective,
+                "sensing_status": res.status,
+                "relaxed_k": np.sqrt(res.relaxed_s),
+                "sensing_fallbacks": res.fallbacks,
+            },
+        )
+
+
+def make_rule(scenario: Scenario, opts, horizon: int, k_max: int, terminal_Q):
+    """The rule named by ``opts.sensing`` (a :class:`~.options.SensingOptions`)."""
+    if opts.sensing == "goal-prior":
+        return GoalPriorRule(scenario, horizon, opts.k_min, k_max)
+    return CoupledRule(
+        CoupledSensing(
+            scenario,
+            horizon,
+            k_min=opts.k_min,
+            k_max=k_max,
+            budget=opts.budget,
+            integer=opts.integer,
+            relaxation=opts.relaxation,
+            stage_Q=scenario.goal.Q_goal,
+            stage_R=scenario.goal.R_goal,
+            terminal_Q=terminal_Q,
+            node_limit=opts.node_limit,
+            time_limit_s=opts.time_limit_s,
+            tol=opts.sensing_tol,
+        )
+    )
