@@ -7,7 +7,7 @@ says what was expected. The CLI prints it on one line and exits with code 2.
 
 from __future__ import annotations
 
-__all__ = ["ConfigError"]
+__all__ = ["ConfigError", "PlanningError"]
 
 
 class ConfigError(ValueError):
@@ -40,3 +40,9 @@ class ConfigError(ValueError):
         if self.source:
             return self
         return ConfigError(self.reason, field=self.field, source=source)
+
+
+class PlanningError(ConfigError):
+    """A planner could not produce a valid plan (finite ``u``, ``k`` in range) for its
+    input, even through its documented fallback: typically a belief far outside the range
+    the model can plan for (e.g. a mean of 1e308, where the programs overflow)."""

@@ -13,7 +13,7 @@ from scc_opt.planning.base import Planner
 from scc_opt.planning.control import CONSTRAINT_BUILDERS, ConstraintSet, StageConstraint
 from scc_opt.planning.control.constraints import build_constraints
 
-BACKENDS = ["clarabel", "cvxpy"]
+BACKENDS = ["daqp", "clarabel", "cvxpy"]
 OBJECTIVES = ["efe", "certainty_equivalent"]
 N, STEPS = 10, 60
 # starts 3 m and 0.03 rad/s off the desired trajectory, so both limits bind early

@@ -15,7 +15,7 @@ from scc_opt.planning.efe import EFEOptions, EFEPlanner
 
 from .conftest import random_belief, random_spd
 
-BACKENDS = ["clarabel", "cvxpy"]
+BACKENDS = ["daqp", "clarabel", "cvxpy"]
 
 
 def make(sc, **kw):

@@ -2,8 +2,11 @@
 
 The snapshot (``tests/data/regression_snapshot.json``) was written by
 ``tests/data/make_regression_snapshot.py`` from the tree as it stood before the planning
-package was split (2 seeds x 30 steps of each shipped experiment). Costs must agree to
-1e-12 relative (float order may change), statuses exactly.
+package was split (2 seeds x 30 steps of each shipped experiment). The split itself kept
+every cost to 1e-12 relative. Since then the control QP's default backend is the exact
+condensed solve (DAQP / Cholesky) with a KKT certificate instead of Clarabel at tol 1e-8,
+which moves the shipped (unconstrained) experiments by at most 7e-11 relative (measured):
+costs must agree to 1e-9 relative, statuses exactly.
 """
 
 import importlib.util
@@ -39,6 +42,6 @@ def test_experiment_matches_snapshot(current, experiment):
     for g, w in zip(got, want, strict=True):
         for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
             np.testing.assert_allclose(
-                g[metric], w[metric], rtol=1e-12, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
+                g[metric], w[metric], rtol=1e-9, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
             )
         assert g["status_counts"] == w["status_counts"], g["row"]

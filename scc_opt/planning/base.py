@@ -18,14 +18,17 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, PlanningError
 from ..inference import Belief
 from ..model import NU, Scenario
+from ..validation import as_int
 
 __all__ = ["Plan", "Planner", "PlannerOptions", "register", "planner_types", "planner_class"]
 
 #: Statuses that count as a successful plan.
 OPTIMAL_STATUSES = ("optimal", "closed_form")
+#: Largest closed-loop step a planner accepts.
+MAX_STEP = 10**9
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,6 +154,38 @@ class Planner(ABC):
     @abstractmethod
     def plan(self, belief: Belief, step: int) -> Plan:
         """Plan at closed-loop ``step`` from the current posterior ``belief``."""
+
+    @property
+    def k_bounds(self) -> tuple[int, int]:
+        """``(k_min, k_max)`` every returned ``k`` lies in (default ``(1, K)``)."""
+        return 1, self.scenario.sensing.K
+
+    def check_inputs(self, belief, step) -> int:
+        """Validate ``plan``'s arguments: a :class:`Belief` and an integer step in
+        ``[0, MAX_STEP]``; returns the step as an int."""
+        if not isinstance(belief, Belief):
+            raise ConfigError(f"expected a Belief, got {type(belief).__name__}", "belief")
+        return as_int("step", step, minimum=0, maximum=MAX_STEP)
+
+    def checked(self, plan: Plan, step: int) -> Plan:
+        """Return ``plan`` if ``u`` is finite and every ``k`` an integer in
+        :attr:`k_bounds`; otherwise raise :class:`~scc_opt.errors.PlanningError` (design.md,
+        "Statuses and fallback")."""
+        where = f"planner {self.name!r} at step {step}"
+        if not (np.all(np.isfinite(plan.u)) and np.all(np.isfinite(plan.u_sequence))):
+            raise PlanningError(
+                f"{where}: no finite input, even from the fallback ({plan.status}); the"
+                " belief is outside the range the model can plan for"
+            )
+        k, (lo, hi) = plan.k_sequence, self.k_bounds
+        if (
+            not np.issubdtype(k.dtype, np.integer)
+            or k.min() < lo
+            or k.max() > hi
+            or plan.k_next != k[0]
+        ):
+            raise PlanningError(f"{where}: subcarriers {k!r} outside {lo}..{hi}")
+        return plan
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, options={self.options!r})"

@@ -107,11 +107,13 @@ class _OneStep(Planner):
         return self.scenario.k_star()
 
     def plan(self, belief: Belief, step: int) -> Plan:
+        step = self.check_inputs(belief, step)
         t0 = time.perf_counter()
-        u, obj = self._control(belief, step)
+        with np.errstate(all="ignore"):  # overflow is caught by `checked`, not warned
+            u, obj = self._control(belief, step)
         k = self._k_next()
         dt = time.perf_counter() - t0
-        return Plan(
+        plan = Plan(
             u=u,
             k_next=k,
             u_sequence=u[None, :],
@@ -121,6 +123,7 @@ class _OneStep(Planner):
             solver="closed-form",
             solve_time_s=dt,
         )
+        return self.checked(plan, step)
 
 
 @register

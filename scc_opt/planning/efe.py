@@ -93,19 +93,26 @@ class EFEPlanner(Planner):
         super().reset(rng)
         self.control.reset()
 
+    @property
+    def k_bounds(self) -> tuple[int, int]:
+        return self.options.k_min, self.k_max
+
     def plan(self, belief: Belief, step: int) -> Plan:
-        U, status, sol = self.control.solve(belief, step)
-        dec = self.rule.decide(belief.cov)
+        step = self.check_inputs(belief, step)
+        res = self.control.solve(belief, step)
+        U, status, sol = res.U, res.status, res.solution
+        with np.errstate(all="ignore"):  # a broken program shows as a fallback status
+            dec = self.rule.decide(belief.cov)
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"
-        info = {"planned_mean": sol.mean, **dec.info}
-        return Plan(
+        info = {"planned_mean": res.mean, "control_note": res.note, **dec.info}
+        plan = Plan(
             u=U[0],
             k_next=dec.k[0],
             u_sequence=U,
             k_sequence=dec.k,
             status=status,
-            objective=sol.objective,
+            objective=res.objective,
             solver=self.control.solver_name,
             solve_time_s=sol.solve_time_s + dec.solve_time_s,
             update_time_s=sol.update_time_s,
@@ -116,3 +123,4 @@ class EFEPlanner(Planner):
             nodes=dec.nodes,
             info=info,
         )
+        return self.checked(plan, step)

@@ -129,20 +129,27 @@ class OneHotPlanner(Planner):
         super().reset(rng)
         self.control.reset()
 
+    @property
+    def k_bounds(self) -> tuple[int, int]:
+        return self.options.k_min, self.k_max
+
     def plan(self, belief: Belief, step: int) -> Plan:
-        U, status, sol = self.control.solve(belief, step)
+        step = self.check_inputs(belief, step)
+        res = self.control.solve(belief, step)
+        U, status, sol = res.U, res.status, res.solution
         k = sol.k if sol.k is not None else np.full(self.options.horizon, self._k_star)
-        return Plan(
+        plan = Plan(
             u=U[0],
             k_next=k[0],
             u_sequence=U,
             k_sequence=k,
             status=status,
-            objective=sol.objective,
+            objective=res.objective,
             solver=self.control.solver_name,
             solve_time_s=sol.solve_time_s,
             reported_solve_time_s=sol.reported_time_s,
             iterations=sol.iterations,
             bound=math.nan,
-            info={"planned_mean": sol.mean},
+            info={"planned_mean": res.mean, "control_note": res.note},
         )
+        return self.checked(plan, step)

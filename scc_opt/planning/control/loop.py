@@ -1,21 +1,49 @@
-"""The control half of a QP planner: backend, fallback rule and the last applied input.
+"""The control half of a QP planner: backend, KKT certificate, fallback, last input.
 
-design.md, section "Statuses and fallback".
+design.md, sections "Statuses and fallback" and "The condensed QP".
+
+A backend's ``optimal`` is certified before it is reported: the relative KKT residual of
+the returned point on the condensed QP (:func:`~.condensed.kkt_residual`, stationarity,
+primal feasibility and complementarity, in the original unscaled data) must be at most
+:data:`KKT_TOL`. If it is not, the point is polished on its active set
+(:func:`~.condensed.polish`), and if that fails the QP is solved again on the condensed
+form by DAQP; a point that still fails gets ``fallback:kkt``.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from ...inference import Belief
 from ...model import NU
-from .backends import BACKENDS, ClarabelBackend
+from .backends import BACKENDS, DaqpBackend
+from .condensed import kkt_residual, polish
 from .constraints import clip_inputs
 from .options import ControlOptions
+from .prediction import planned_means
 from .problem import ControlProblem
-from .solution import INACCURATE_MAX_VIOLATION
+from .solution import INACCURATE_MAX_VIOLATION, QPSolution
 
-__all__ = ["ControlLoop", "DesiredTable"]
+__all__ = ["ControlLoop", "ControlResult", "DesiredTable", "KKT_TOL"]
+
+#: Largest relative KKT residual with which a point is reported ``optimal``.
+KKT_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class ControlResult:
+    """What the control loop applies: ``U`` (N, 2), ``status``, the planned ``mean``
+    (N, 4) and ``objective`` at ``U``, the backend's raw ``solution``, and ``note``
+    (``"polished"``, ``"resolved:daqp"`` or None)."""
+
+    U: np.ndarray
+    status: str
+    mean: np.ndarray
+    objective: float
+    solution: QPSolution
+    note: str | None = None
 
 
 class DesiredTable:
@@ -27,52 +55,87 @@ class DesiredTable:
 
     def window(self, step: int) -> np.ndarray:
         N = self.N
-        if step + N + 1 > self._xd.shape[0]:
-            self._xd = self.scenario.desired(np.arange(2 * (step + N + 1)))
+        if step + N + 1 > self._xd.shape[0]:  # beyond the run: compute the window alone
+            return self.scenario.desired(np.arange(step + 1, step + N + 1))
         return self._xd[step + 1 : step + N + 1]
 
 
 class ControlLoop:
-    """The control half shared by the QP planners: backend, fallback, last input."""
+    """Solve, certify, fall back; keeps the last applied input for the rate limits."""
 
     def __init__(self, scenario, copts: ControlOptions, backend=None):
         self.problem = ControlProblem.build(scenario, copts)
         self.backend = backend if backend is not None else BACKENDS[copts.backend](self.problem)
-        # the unconstrained fallback always uses the sparse assembly
-        self._fallback = (
-            self.backend
-            if isinstance(self.backend, ClarabelBackend)
-            else ClarabelBackend(self.problem)
+        # the exact condensed solver: certificate data, re-solve and the fallback's optimum
+        self.exact = (
+            self.backend if isinstance(self.backend, DaqpBackend) else DaqpBackend(self.problem)
         )
-        self.solver_name = (
-            "clarabel"
-            if isinstance(self.backend, ClarabelBackend)
-            else f"cvxpy+{self.backend.solver}"
-        )
+        self.solver_name = getattr(self.backend, "solver_name", None) or self.backend.name
         self.desired = DesiredTable(scenario, copts.horizon)
         self.u_prev = np.zeros(NU)
 
     def reset(self):
         self.backend.reset()  # a run must not depend on the runs before it
+        if self.exact is not self.backend:
+            self.exact.reset()
         self.u_prev = np.zeros(NU)
 
-    def solve(self, belief: Belief, step: int):
-        """Solve and apply the fallback rules; returns ``(U (N, 2), status, solution)``."""
+    def _certify(self, sol, m, W, xd):
+        """``(U, status, note)`` after the KKT certificate of an ``optimal`` point."""
+        if self.exact is self.backend:
+            data = self.backend.last_data
+        else:
+            data = self.exact.cq.fill(m, W, xd, self.u_prev)
+        U = sol.u
+        if kkt_residual(data, U, sol.duals) <= KKT_TOL:
+            return U, "optimal", None
+        pol = polish(data, U)
+        if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
+            return pol[0].reshape(U.shape), "optimal", "polished"
+        if self.exact is not self.backend:
+            alt = self.exact.solve(m, W, xd, self.u_prev)
+            if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
+                return alt.u, "optimal", "resolved:daqp"
+        return U, "fallback:kkt", None
+
+    def solve(self, belief: Belief, step: int) -> ControlResult:
+        """Solve and apply the rules of the module docstring."""
         xd = self.desired.window(step)
         m, W = belief.mean, belief.cov
-        sol = self.backend.solve(m, W, xd, self.u_prev)
-        status, U = sol.status, sol.u
+        with np.errstate(all="ignore"):  # overflow shows up as a status, never a warning
+            return self._solve(m, W, xd)
+
+    def _solve(self, m, W, xd) -> ControlResult:
+        try:
+            sol = self.backend.solve(m, W, xd, self.u_prev)
+        except (ValueError, np.linalg.LinAlgError, ArithmeticError) as exc:
+            N = self.problem.N
+            nan = np.full((N, NU), np.nan)
+            msg = f"numerical_error ({type(exc).__name__})"
+            sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
+        status, U, note = sol.status, sol.u, None
         finite = bool(np.all(np.isfinite(U)))
-        if status == "optimal_inaccurate" and finite and sol.violation <= INACCURATE_MAX_VIOLATION:
-            status = "inaccurate"  # reduced tolerances met and feasible: apply it
-        elif status != "optimal" or not finite:
-            cons = self.problem.constraints
-            U = clip_inputs(
-                self._fallback.unconstrained(m, W, xd, self.u_prev),
-                cons.input_box,
-                cons.rate_box,
-                self.u_prev,
-            )
+        if status == "optimal" and finite:
+            U, status, note = self._certify(sol, m, W, xd)
+        elif status == "optimal_inaccurate" and finite:
+            if sol.violation <= INACCURATE_MAX_VIOLATION:
+                status = "inaccurate"  # reduced tolerances met and feasible: apply it
+            else:
+                status = "fallback:optimal_inaccurate"
+        elif not status.startswith("fallback:"):
             status = f"fallback:{status}"
+        if status.startswith("fallback:"):
+            cons = self.problem.constraints
+            try:
+                U_free = self.exact.unconstrained(m, W, xd, self.u_prev)
+            except (ValueError, np.linalg.LinAlgError, ArithmeticError):
+                U_free = np.full((self.problem.N, NU), np.nan)  # the planner raises on it
+            U = clip_inputs(U_free, cons.input_box, cons.rate_box, self.u_prev)
         self.u_prev = U[0].copy()
-        return U, status, sol
+        if U is sol.u:
+            mean, obj = sol.mean, sol.objective
+        else:
+            mean = planned_means(self.problem.maps, m, U)
+            data = self.exact.cq.fill(m, W, xd, self.u_prev) if note else None
+            obj = self.exact.cq.objective(data, U) if note else float("nan")
+        return ControlResult(U, status, mean, obj, sol, note)

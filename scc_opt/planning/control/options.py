@@ -7,7 +7,8 @@ terminal_weight : ``"none"`` | ``"dare"`` | 4 diagonal entries | 4x4 matrix
     Weight on the last planned state instead of ``Q_goal``; ``"dare"`` is the solution of
     the discrete algebraic Riccati equation for ``(A, B, Q_goal, R_goal)``.
 backend : a key of :data:`~scc_opt.planning.control.backends.BACKENDS`
-    (``"clarabel"``, the sparse fast path, default; ``"cvxpy"``)
+    (``"daqp"``, the condensed QP by DAQP or one Cholesky solve, default; ``"clarabel"``, the
+    sparse QP; ``"cvxpy"``)
 a_max [m/s^2], alpha_max [rad/s^2] : input box
 da_max [m/s^2 per step], dalpha_max [rad/s^2 per step] : input-rate limits
 rho_min [m] : minimum planned range; v_rho_max [m/s] : maximum planned ``|v_rho|``
@@ -45,7 +46,7 @@ class ControlOptions:
     horizon: int = 10
     objective: str = "efe"
     terminal_weight: object = "none"
-    backend: str = "clarabel"
+    backend: str = "daqp"
     a_max: float | None = None
     alpha_max: float | None = None
     da_max: float | None = None

@@ -52,6 +52,9 @@ class QPSolution:
         Largest constraint violation of the returned point (0 if not computed).
     k : ndarray, shape (N,), optional
         Subcarriers, when the program also chose ``k`` (the one-hot joint program).
+    duals : ndarray, optional
+        Multipliers (>= 0) of the inequality rows, in the documented row order (None where
+        the backend does not report them).
     """
 
     u: np.ndarray
@@ -64,3 +67,4 @@ class QPSolution:
     reported_time_s: float = math.nan
     violation: float = math.nan
     k: np.ndarray | None = None
+    duals: np.ndarray | None = None

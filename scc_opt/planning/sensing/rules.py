@@ -47,15 +47,27 @@ class GoalPriorRule:
 
 
 class CoupledRule:
-    """The coupled program; ``relaxed`` schedules are applied at the nearest integer."""
+    """The coupled program; ``relaxed`` schedules are applied at the nearest integer.
+
+    A schedule that is not finite or leaves ``[k_min, k_max]`` (a numerically broken
+    program, e.g. from a covariance of 1e300) is replaced by the goal-prior ``k*`` with
+    status ``fallback:<program status>``.
+    """
 
     def __init__(self, program: CoupledSensing):
         self.program = program
+        self._fallback = GoalPriorRule(program.scenario, program.N, program.k_min, program.k_max)
 
     def decide(self, W) -> SensingDecision:
         res = self.program.solve(W)
+        k = np.asarray(res.k, dtype=float)
+        p = self.program
+        if not (np.all(np.isfinite(k)) and k.min() >= p.k_min - 0.5 and k.max() <= p.k_max + 0.5):
+            return SensingDecision(
+                self._fallback.decide(W).k, status=f"fallback:{res.status}", nodes=res.nodes
+            )
         return SensingDecision(
-            k=np.rint(res.k).astype(int),
+            k=np.rint(k).astype(int),
             status=res.status,
             objective=res.objective,
             bound=res.bound,

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 from .clarabel_ import ClarabelBackend
 from .cvxpy_ import CvxpyBackend
+from .daqp_ import DaqpBackend
 
-__all__ = ["BACKENDS", "ClarabelBackend", "CvxpyBackend"]
+__all__ = ["BACKENDS", "ClarabelBackend", "CvxpyBackend", "DaqpBackend"]
 
 #: backend name (the ``backend`` option) -> adapter class
 BACKENDS = {
     "clarabel": ClarabelBackend,
     "cvxpy": CvxpyBackend,
+    "daqp": DaqpBackend,
 }

@@ -82,4 +82,5 @@ class ClarabelBackend:
             sol.iterations,
             t_upd,
             violation=viol,
+            duals=np.maximum(np.asarray(sol.z)[qp.n_eq :], 0.0),
         )

@@ -99,11 +99,13 @@ class CvxpyBackend:
             cost += jcost
             cons += jcons
         self.problem = cp.Problem(cp.Minimize(cost), cons)
+        self.solver_name = None
         if joint is not None and joint.integer:
             self.solver, self.solver_opts = joint.mip_solver, {}
         else:
             self.solver = cp.CLARABEL
             self.solver_opts = clarabel_kwargs(opts.tol, opts.max_iter)
+        self.solver_name = f"cvxpy+{self.solver}"
 
     def reset(self) -> None:
         """Nothing to forget: every solve is cold (``warm_start=False``)."""

@@ -1,0 +1,113 @@
+"""DAQP (a dual active-set solver for small dense QPs) on the condensed QP.
+
+design.md, sections "The condensed QP" and "Backends". Each step fills the condensed data
+``min 1/2 U'HU + f'U s.t. A U <= b`` from the belief and hands it to ``daqp.solve``; the
+active set of the previous plan warm-starts the next (``sense = 1`` on the rows active
+before; reset at the start of every run). Without inequality rows the QP is one linear
+solve: a Cholesky factorisation of ``H`` (kept while ``H`` does not change, which is always
+for ``certainty_equivalent``).
+
+DAQP exit flags map to our statuses: 1 and 2 (optimal, soft optimal) -> ``optimal``, -1
+-> ``infeasible``, -3 -> ``unbounded``, -4 -> ``max_iterations``, -2 -> ``cycling``, -5 ->
+``nonconvex``, -6 -> ``infeasible_initial``; anything else ``daqp_exitflag_<n>``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg as sla
+
+from ....errors import ConfigError
+from ....model import NU
+from ..condensed import CondensedQP
+from ..problem import ControlProblem
+from ..solution import QPSolution
+
+__all__ = ["DaqpBackend", "DAQP_STATUS"]
+
+DAQP_STATUS = {
+    1: "optimal",
+    2: "optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "max_iterations",
+    -5: "nonconvex",
+    -6: "infeasible_initial",
+}
+
+
+class DaqpBackend:
+    """DAQP on :class:`~scc_opt.planning.control.condensed.CondensedQP`."""
+
+    name = "daqp"
+
+    def __init__(self, problem: ControlProblem):
+        try:
+            import daqp
+        except ImportError:  # pragma: no cover - daqp is a dependency
+            raise ConfigError(
+                "backend 'daqp' needs the daqp package (pip install daqp)", field="backend"
+            ) from None
+        self._daqp = daqp
+        self.problem = problem
+        self.cq = CondensedQP(problem)
+        self._m = self.cq.A.shape[0]
+        self._blower = np.full(self._m, -1e30)
+        # tight primal tolerance: the KKT certificate allows 1e-9 relative
+        self._settings = {
+            "iter_limit": max(1000, 10 * problem.options.max_iter),
+            "primal_tol": 1e-11,
+        }
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start and the cached factorisation."""
+        self._sense = np.zeros(self._m, dtype=np.int32)
+        self._chol = None
+        self._chol_H = None
+
+    def _linear_solve(self, H, f):
+        if self._chol_H is not H:  # H0 is one object for ce: factor once
+            self._chol = sla.cho_factor(H, lower=True, check_finite=False)
+            self._chol_H = H if not self.problem.efe else None
+        return -sla.cho_solve(self._chol, f, check_finite=False)
+
+    def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
+        data = self.cq.fill(m, W, xd, u_prev)
+        return np.linalg.solve(data.H, -data.f).reshape(self.problem.N, NU)
+
+    def solve(self, m, W, xd, u_prev) -> QPSolution:
+        t0 = time.perf_counter()
+        data = self.cq.fill(m, W, xd, u_prev)
+        t_fill = time.perf_counter() - t0
+        self.last_data = data  # reused by the KKT certificate of the control loop
+        N = self.problem.N
+        t0 = time.perf_counter()
+        if self._m == 0:
+            u = self._linear_solve(data.H, data.f)
+            dt = time.perf_counter() - t0
+            lam, iters, status = np.zeros(0), 0, "optimal"
+        else:
+            x, _, flag, info = self._daqp.solve(
+                data.H, data.f, data.A, data.b, self._blower, self._sense, **self._settings
+            )
+            dt = time.perf_counter() - t0
+            status = DAQP_STATUS.get(int(flag), f"daqp_exitflag_{int(flag)}")
+            u = np.asarray(x, dtype=float)
+            lam = np.asarray(info["lam"], dtype=float)
+            iters = int(info["iterations"])
+            if status == "optimal":  # warm start: the rows active now
+                self._sense = (lam > 0).astype(np.int32)
+            else:
+                self._sense[:] = 0
+                u = np.full(NU * N, np.nan) if not np.all(np.isfinite(u)) else u
+        U = u.reshape(N, NU)
+        obj = self.cq.objective(data, U) if np.all(np.isfinite(U)) else np.nan
+        means = (self.cq.Phi @ m + self.cq.G @ u).reshape(N, -1)
+        viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0))) if self._m else 0.0
+        return QPSolution(
+            U, means, status, obj, dt, iters, t_fill, violation=viol, duals=np.maximum(lam, 0)
+        )

@@ -1,0 +1,204 @@
+r"""The control QP condensed onto the inputs ``U`` (2N,) alone (design.md, "The condensed
+QP").
+
+Eliminating the latent states of the ``efe`` objective leaves
+
+.. math::
+
+    \tfrac12 U^\top H U + f^\top U + \text{const}, \qquad
+    H = G^\top S^{-1} G + I \otimes R_{goal}, \quad f = G^\top S^{-1} (\Phi m - X^{des}),
+
+    S = \Phi W \Phi^\top + C_0, \qquad C_0 = \Lambda (I \otimes Q) \Lambda^\top + Q_{blk}^{-1},
+
+with ``Lambda`` the noise-to-state map (``G`` with ``B`` replaced by ``I``) and ``Q_blk`` the
+block diagonal of the state weights. ``S`` is at least ``Q_blk^{-1}``, so ``H`` stays well
+conditioned even when ``Q`` and ``W`` are tiny (where the sparse form's ``Q^{-1}`` blocks are
+huge). The belief enters through a rank-4 term: with ``L = Phi chol(W)``,
+``S^{-1} = C_0^{-1} - C_0^{-1} L (I + L^\top C_0^{-1} L)^{-1} L^\top C_0^{-1}``
+(Woodbury; ``I + L' C_0^{-1} L >= I``), so a step costs a 4x4 factorisation.
+For ``certainty_equivalent``, ``S^{-1}`` is ``Q_blk`` and ``H`` is constant.
+
+Constraints become one-sided rows ``A_u U <= b_u`` in the order of the sparse form: a row on
+the planned mean ``mu_tau = Phi_tau m + G_tau U`` is a row over ``U`` with ``c' Phi_tau m``
+(and, for ``dx`` rows, ``c' x_des``) moved to the right-hand side; a rate row at ``tau = 0``
+carries ``c' u_prev``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from ...model import NU, NX
+from .problem import ControlProblem
+
+__all__ = ["CondensedQP", "CondensedData", "kkt_residual"]
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedData:
+    """One step's condensed QP: ``min 1/2 U'HU + f'U + const`` s.t. ``A U <= b``.
+
+    ``H`` (2N, 2N), ``f`` (2N,), ``A`` (m, 2N), ``b`` (m,), ``const`` the objective's
+    constant (so the value is the original objective).
+    """
+
+    H: np.ndarray
+    f: np.ndarray
+    const: float
+    A: np.ndarray
+    b: np.ndarray
+
+
+class CondensedQP:
+    """Condensed data of a :class:`ControlProblem` (module docstring)."""
+
+    def __init__(self, problem: ControlProblem):
+        self.d = d = problem
+        N = d.N
+        self.nu = NU * N
+        G = d.Gm.reshape(NX * N, NU * N)
+        Phi = d.Phi.reshape(NX * N, NX)
+        self.G, self.Phi = G, Phi
+        Qblk = sla.block_diag(*d.Qs)
+        self.R_blk = np.kron(np.eye(N), d.Rg)
+        if d.efe:
+            Lam = np.zeros((NX * N, NX * N))  # x_tau = .. + sum_j A^{tau-1-j} w_j
+            for t in range(N):
+                for j in range(t + 1):
+                    Lam[NX * t : NX * t + NX, NX * j : NX * j + NX] = np.linalg.matrix_power(
+                        d.A, t - j
+                    )
+            C0 = Lam @ np.kron(np.eye(N), d.Q) @ Lam.T + np.linalg.inv(Qblk)
+            C0 = 0.5 * (C0 + C0.T)
+            C0i = np.linalg.inv(C0)
+            self.C0i = 0.5 * (C0i + C0i.T)
+            self.C0iG = self.C0i @ G
+            self.C0iPhi = self.C0i @ Phi
+            self.H0 = G.T @ self.C0iG + self.R_blk
+        else:
+            self.Qblk = Qblk
+            self.QG = Qblk @ G
+            self.H0 = G.T @ self.QG + self.R_blk
+            self.H0 = 0.5 * (self.H0 + self.H0.T)
+        self._rows()
+
+    def _rows(self):
+        d, N = self.d, self.d.N
+        rows, lim, kind = [], [], []  # kind: (on, t, coeff, sgn)
+        for on in ("u", "du"):
+            cons = d.constraints.on(on)
+            for t in range(N):
+                for c in cons:
+                    for sgn in c.sides:
+                        r = np.zeros(self.nu)
+                        r[NU * t : NU * t + NU] = sgn * c.coeff
+                        if on == "du" and t > 0:
+                            r[NU * (t - 1) : NU * t] -= sgn * c.coeff
+                        rows.append(r)
+                        lim.append(c.limit(sgn))
+                        kind.append((on, t, c.coeff, sgn))
+        for c in d.constraints.on("x", "dx"):
+            for t in range(N):
+                for sgn in c.sides:
+                    rows.append(sgn * (c.coeff @ d.Gm[t]))
+                    lim.append(c.limit(sgn))
+                    kind.append((c.on, t, c.coeff, sgn))
+        self.A = np.array(rows).reshape(-1, self.nu)
+        self._b0 = np.array(lim, dtype=float)
+        self._kind = kind
+
+    def fill(self, m, W, xd, u_prev) -> CondensedData:
+        """The step's data from the belief ``N(m, W)``, ``x_des(t+1..t+N)`` (N, 4), ``u_prev``."""
+        N = self.d.N
+        r = self.Phi @ m - xd.ravel()  # Phi m - X_des (4N,)
+        if self.d.efe:
+            L = self.Phi @ np.linalg.cholesky(W)  # (4N, 4)
+            CL = self.C0i @ L
+            M = np.eye(NX) + L.T @ CL  # I + L' C0^-1 L
+            cM = sla.cho_factor(M)
+            KG = CL.T @ self.G  # L' C0^-1 G (4, 2N)
+            H = self.H0 - KG.T @ sla.cho_solve(cM, KG)
+            Sr = self.C0i @ r - CL @ sla.cho_solve(cM, CL.T @ r)  # S^-1 r
+            f = self.G.T @ Sr
+            const = 0.5 * float(r @ Sr)
+        else:
+            H = self.H0
+            f = self.QG.T @ r
+            const = 0.5 * float(r @ self.Qblk @ r)
+        H = 0.5 * (H + H.T)
+        b = self._b0.copy()
+        if b.size:
+            mu0 = (self.Phi @ m).reshape(N, NX)  # planned mean's free part Phi_tau m
+            for i, (on, t, c, sgn) in enumerate(self._kind):
+                if on == "du" and t == 0:
+                    b[i] += sgn * (c @ u_prev)
+                elif on == "x":
+                    b[i] -= sgn * (c @ mu0[t])
+                elif on == "dx":
+                    b[i] -= sgn * (c @ (mu0[t] - xd[t]))
+        return CondensedData(H, f, const, self.A, b)
+
+    def objective(self, data: CondensedData, U) -> float:
+        u = np.asarray(U).ravel()
+        return float(0.5 * u @ data.H @ u + data.f @ u + data.const)
+
+
+def kkt_residual(data: CondensedData, U, z=None) -> float:
+    r"""Relative KKT residual of ``U`` (and multipliers ``z >= 0`` of ``A U <= b``).
+
+    The largest of the stationarity residual ``|H U + f + A' z|_inf`` over
+    ``max(1, |H U|_inf, |f|_inf, |A' z|_inf)``, the primal violation ``max(A U - b, 0)`` and
+    the complementarity ``|z (b - A U)|_inf``, both over ``max(1, |b|_inf)``. Without ``z``
+    the multipliers are those of the active rows by least squares.
+    """
+    u = np.asarray(U, dtype=float).ravel()
+    H, f, A, b = data.H, data.f, data.A, data.b
+    Hu = H @ u
+    g = Hu + f
+    slack = b - A @ u if b.size else np.zeros(0)
+    if z is None:
+        z = np.zeros(b.size)
+        act = np.flatnonzero(slack <= 1e-9 * np.maximum(1.0, np.abs(b)))
+        if act.size:
+            z_act = np.linalg.lstsq(A[act].T, -g, rcond=None)[0]
+            z[act] = np.maximum(z_act, 0.0)
+    z = np.maximum(np.asarray(z, dtype=float), 0.0)
+    Az = A.T @ z if b.size else np.zeros_like(u)
+    scale = max(1.0, np.abs(Hu).max(initial=0.0), np.abs(f).max(initial=0.0), np.abs(Az).max())
+    stat = np.abs(g + Az).max(initial=0.0) / scale
+    bscale = max(1.0, np.abs(b).max(initial=0.0))
+    prim = max(0.0, -slack.min(initial=0.0)) / bscale
+    comp = np.abs(z * slack).max(initial=0.0) / (bscale * max(1.0, np.abs(z).max(initial=0.0)))
+    return float(max(stat, prim, comp))
+
+
+def polish(data: CondensedData, U, act_tol: float = 1e-6):
+    """Solve the equality-constrained QP on the rows active at ``U`` exactly.
+
+    Rows with slack ``<= act_tol * max(1, |b_i|)`` are taken as active; the KKT system
+    ``[[H, A_a'], [A_a, 0]] [u; z_a] = [-f; b_a]`` is solved by least squares. Returns
+    ``(u (2N,), z (m,))`` when the result is primal feasible and ``z_a >= 0`` (to rounding),
+    else None.
+    """
+    u = np.asarray(U, dtype=float).ravel()
+    H, f, A, b = data.H, data.f, data.A, data.b
+    n = u.size
+    if b.size == 0:
+        return np.linalg.solve(H, -f), np.zeros(0)
+    slack = b - A @ u
+    act = np.flatnonzero(slack <= act_tol * np.maximum(1.0, np.abs(b)))
+    Aa = A[act]
+    K = np.block([[H, Aa.T], [Aa, np.zeros((act.size, act.size))]])
+    sol = np.linalg.lstsq(K, np.concatenate([-f, b[act]]), rcond=None)[0]
+    up, za = sol[:n], sol[n:]
+    scale = max(1.0, np.abs(f).max(initial=0.0), np.abs(H @ up).max(initial=0.0))
+    if za.size and za.min() < -1e-10 * scale:
+        return None
+    if (A @ up - b).max(initial=0.0) > 1e-10 * max(1.0, np.abs(b).max(initial=0.0)):
+        return None
+    z = np.zeros(b.size)
+    z[act] = np.maximum(za, 0.0)
+    return up, z

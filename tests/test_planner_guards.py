@@ -1,0 +1,146 @@
+"""Plans are checked before they are returned (design.md, "Statuses and fallback").
+
+- "optimal" means the returned point solves the original program: with the model's Q and
+  the belief covariance scaled by eps (a nearly noise-free model, where the sparse form's
+  Q^-1 blocks are huge), every backend returns the dense closed form's u to 1e-6 relative
+  or a non-optimal status;
+- no planner returns a non-finite u or a k outside its bounds; where even the fallback
+  cannot give a finite plan it raises PlanningError with a clear message;
+- random beliefs and steps into every shipped planner (hypothesis).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from scc_opt import Belief, ConfigError, Scenario, load_planner, load_scenario
+from scc_opt.bench import shipped_planner_names
+from scc_opt.errors import PlanningError
+
+from .conftest import random_belief
+from .test_qp import BACKENDS, dense_solution
+
+Q_PAPER = np.diag([1e-2, 1e-3, 1e-2, 1e-3])
+UNCONSTRAINED = ["efe-one-step", "efe-n5", "efe-n10", "ce-n10"]
+
+
+@pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6, 1e-8])
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("name", UNCONSTRAINED)
+def test_ill_conditioned_model_optimal_means_exact(name, backend, eps):
+    sc = load_scenario("paper", Q=(eps * Q_PAPER).tolist())
+    planner = load_planner(name, sc, backend=backend)
+    N, objective = planner.options.horizon, planner.options.objective
+    rng = np.random.default_rng(7)
+    n_optimal = 0
+    for _ in range(4):
+        step = int(rng.integers(0, 600))
+        b0 = random_belief(rng, sc, step)
+        b = Belief(b0.mean, eps * b0.cov)
+        U = dense_solution(sc, b.mean, b.cov, step, N, objective)
+        plan = planner.plan(b, step)
+        assert np.all(np.isfinite(plan.u_sequence))
+        if plan.status == "optimal":
+            n_optimal += 1
+            err = np.abs(plan.u_sequence - U).max() / max(1.0, np.abs(U).max())
+            assert err <= 1e-6, (plan.status, err)
+    # the exact backend certifies every step; the others may fall back, never lie
+    if backend == "daqp":
+        assert n_optimal == 4
+
+
+@pytest.mark.parametrize("name", ["coupled-n10", "coupled-n10-exact", "coupled-one-step"])
+def test_huge_covariance_gives_k_in_range(name):
+    sc = Scenario.paper()
+    planner = load_planner(name, sc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning reaches the user
+        plan = planner.plan(Belief(sc.x0, 1e300 * np.eye(4)), 0)
+    assert np.all(np.isfinite(plan.u))
+    assert plan.k_sequence.min() >= 1 and plan.k_sequence.max() <= sc.sensing.K
+    assert plan.status != "optimal"  # the sensing program broke: said so
+    assert "fallback" in plan.status
+
+
+@pytest.mark.parametrize("name", ["greedy", "efe-n10", "ce-n10", "efe-n10-limited", "coupled-n10"])
+def test_overflowing_mean_raises_planning_error(name):
+    sc = Scenario.paper()
+    planner = load_planner(name, sc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(PlanningError, match=rf"planner '{name}' at step 0: no finite input"):
+            planner.plan(Belief(np.full(4, 1e308), np.eye(4)), 0)
+
+
+@pytest.mark.parametrize("step", [-1, 1.5, True, "3", 10**10])
+def test_step_is_validated(step):
+    planner = load_planner("efe-n10", Scenario.paper())
+    with pytest.raises(ConfigError, match="field 'step'"):
+        planner.plan(Belief(Scenario.paper().x0, np.eye(4)), step)
+
+
+def test_far_step_plans_without_growing_tables():
+    sc = Scenario.paper()
+    planner = load_planner("coupled-n10-exact", sc, time_limit_s=1.0)
+    plan = planner.plan(Belief(sc.desired(10**8), np.array(sc.dynamics.Q)), 10**8)
+    assert np.all(np.isfinite(plan.u)) and 1 <= plan.k_next <= sc.sensing.K
+    assert planner.control.desired._xd.shape[0] < 10**4  # the window was computed alone
+
+
+def test_plan_rejects_non_belief():
+    planner = load_planner("aif-one-step", Scenario.paper())
+    with pytest.raises(ConfigError, match="expected a Belief"):
+        planner.plan((np.zeros(4), np.eye(4)), 0)
+
+
+# ------------------------------------------------------------------ property-based
+SHIPPED = shipped_planner_names()
+_PLANNERS: dict = {}
+
+
+def _planner(name):
+    if name not in _PLANNERS:
+        over = {"time_limit_s": 0.2} if "exact" in name or name == "coupled-one-step" else {}
+        _PLANNERS[name] = load_planner(name, Scenario.paper(), **over)
+    return _PLANNERS[name]
+
+
+@st.composite
+def beliefs(draw):
+    scale = draw(st.sampled_from([1e-12, 1e-6, 1e-2, 1.0, 1e3, 1e8, 1e150]))
+    off = np.array(draw(st.lists(st.floats(-1e3, 1e3), min_size=4, max_size=4)))
+    L = np.array(draw(st.lists(st.floats(-1, 1), min_size=16, max_size=16))).reshape(4, 4)
+    cov = scale * (L @ L.T + 1e-3 * np.eye(4))
+    step = draw(st.integers(0, 10**6))
+    mean = Scenario.paper().desired(step) + off * draw(st.sampled_from([1.0, 1e3, 1e100]))
+    return mean, 0.5 * (cov + cov.T), step
+
+
+@settings(
+    max_examples=300,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(name=st.sampled_from(SHIPPED), belief=beliefs())
+def test_random_beliefs_into_shipped_planners(name, belief):
+    mean, cov, step = belief
+    planner = _planner(name)
+    planner.reset()
+    K = planner.scenario.sensing.K
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            b = Belief(mean, cov)
+            plan = planner.plan(b, step)
+        except ConfigError as exc:  # invalid belief, or no finite plan: a clear message
+            assert str(exc) and "\n" not in str(exc)
+            return
+    assert np.all(np.isfinite(plan.u)) and np.all(np.isfinite(plan.u_sequence))
+    lo, hi = planner.k_bounds
+    assert 1 <= lo <= plan.k_next <= hi <= K
+    assert plan.k_sequence.dtype.kind == "i"
+    assert np.all((plan.k_sequence >= lo) & (plan.k_sequence <= hi))
