@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -28,13 +27,22 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError
+from .tomlio import read_toml
 from .validation import (
+    MAX_K,
+    MAX_MAGNITUDE,
+    MAX_STEPS,
+    MIN_POSITIVE,
     as_finite,
     as_int,
+    as_path,
     as_pd_matrix,
     as_positive,
+    as_str,
     as_vector,
+    fmt_limit,
     frozen_array,
+    short_repr,
 )
 
 __all__ = [
@@ -44,6 +52,7 @@ __all__ = [
     "Trajectory",
     "Scenario",
     "load_scenario",
+    "read_toml",
     "SCENARIO_NAMES",
     "SCENARIO_OVERRIDES",
     "NX",
@@ -110,7 +119,7 @@ class SensingModel:
     Parameters
     ----------
     K : int
-        Total subcarriers (>= 1).
+        Total subcarriers (1 .. ``MAX_K`` = 2**16).
     bandwidth_hz : float
         Total bandwidth ``B`` in Hz.
     snr : float
@@ -138,7 +147,7 @@ class SensingModel:
     c: float = SPEED_OF_LIGHT
 
     def __post_init__(self):
-        _set(self, "K", as_int("K", self.K, minimum=1))
+        _set(self, "K", as_int("K", self.K, minimum=1, maximum=MAX_K))
         _set(self, "bandwidth_hz", as_positive("bandwidth_hz", self.bandwidth_hz))
         _set(self, "snr", as_positive("snr", self.snr))
         _set(self, "sigma_theta_deg", as_positive("sigma_theta_deg", self.sigma_theta_deg))
@@ -253,7 +262,18 @@ class Scenario:
         Initial belief covariance (the paper does not state it; default ``Q``).
         The initial belief mean is ``x0``.
     steps : int
-        Closed-loop steps of a run (the paper: 628).
+        Closed-loop steps of a run (the paper: 628; at most ``MAX_STEPS`` = 10**6).
+
+    Raises
+    ------
+    ConfigError
+        An invalid part, or a model that is numerically unusable: the ranging
+        variance ``sigma_r^2(k)`` (k in 1..K) or the AOA variance outside
+        ``[MIN_POSITIVE, MAX_MAGNITUDE]`` = [1e-50, 1e50], a sensing cost
+        ``J_s(k)`` or the initial control cost not finite or beyond
+        ``MAX_MAGNITUDE``, or a Kalman update from the initial belief that
+        is not finite and positive definite. These are checked when the scenario
+        is built, with numpy's floating-point warnings silenced.
     """
 
     name: str = "paper"
@@ -266,12 +286,86 @@ class Scenario:
     steps: int = 628
 
     def __post_init__(self):
-        if not isinstance(self.name, str):
-            raise ConfigError(f"expected a string, got {self.name!r}", field="name")
-        _set(self, "x0", as_vector("x0", self.x0, NX))
-        W0 = self.dynamics.Q if self.W0 is None else self.W0
-        _set(self, "W0", as_pd_matrix("W0", W0, NX))
-        _set(self, "steps", as_int("steps", self.steps, minimum=1))
+        as_str("name", self.name, max_len=200)
+        for part, cls in (
+            ("dynamics", Dynamics),
+            ("sensing", SensingModel),
+            ("goal", GoalPrior),
+            ("trajectory", Trajectory),
+        ):
+            if not isinstance(getattr(self, part), cls):
+                got = short_repr(getattr(self, part))
+                raise ConfigError(f"expected a {cls.__name__}, got {got}", field=part)
+        with np.errstate(all="ignore"):
+            _set(self, "x0", as_vector("x0", self.x0, NX))
+            W0 = self.dynamics.Q if self.W0 is None else self.W0
+            _set(self, "W0", as_pd_matrix("W0", W0, NX))
+            _set(self, "steps", as_int("steps", self.steps, minimum=1, maximum=MAX_STEPS))
+            self._check_numerics()
+
+    def _check_numerics(self) -> None:
+        """Refuse a model whose derived quantities overflow or underflow (see Raises)."""
+        sens, dyn = self.sensing, self.dynamics
+        lo, hi = MIN_POSITIVE, MAX_MAGNITUDE
+        bounds = f"[{fmt_limit(lo)}, {fmt_limit(hi)}]"
+        try:
+            a = sens.info_coeff
+        except (OverflowError, ZeroDivisionError):
+            a = math.inf
+        var_far = 1.0 / a if a > 0 else math.inf  # sigma_r^2(1), the largest
+        var_near = var_far / sens.K**2  # sigma_r^2(K), the smallest
+        if not (lo <= var_near and var_far <= hi):
+            raise ConfigError(
+                f"the ranging variance sigma_r^2(k) = c^2 / (8 pi^2 snr (k/K)^2 B^2) spans"
+                f" {var_near:.3g} .. {var_far:.3g} m^2 over k in 1..{sens.K}, outside {bounds}"
+                " (check snr, bandwidth_hz, c and K)",
+                field="snr",
+            )
+        try:
+            st2 = sens.sigma_theta2
+        except OverflowError:
+            st2 = math.inf
+        if not lo <= st2 <= hi:
+            raise ConfigError(
+                f"the AOA variance (sigma_theta in rad)^2 = {st2:.3g} is outside {bounds}",
+                field="sigma_theta_deg",
+            )
+        js = self.sensing_cost(np.arange(1, sens.K + 1))
+        if not (np.all(np.isfinite(js)) and np.abs(js).max() <= hi):
+            raise ConfigError(
+                f"the sensing cost J_s(k) = alpha k^2 + beta log det R(k) overflows (beyond"
+                f" {fmt_limit(hi)}) for some k in 1..{sens.K} (check alpha, beta and K)",
+                field="alpha",
+            )
+        jc = self.control_cost(self.x0, np.zeros(NU), 0)
+        if not (math.isfinite(jc) and jc <= hi):
+            raise ConfigError(
+                f"the control cost at the initial state, {jc:.3g}, overflows (beyond"
+                f" {fmt_limit(hi)}; check x0, Q_goal and the trajectory)",
+                field="x0",
+            )
+        W_pred = dyn.A @ self.W0 @ dyn.A.T + dyn.Q
+        C = dyn.C
+        for k in (1, sens.K):
+            R = np.diag([var_far / k**2, st2])
+            ok = np.all(np.isfinite(W_pred))
+            if ok:
+                try:
+                    S = C @ W_pred @ C.T + R
+                    gain = np.linalg.solve(S, C @ W_pred).T
+                    IKC = np.eye(NX) - gain @ C
+                    W = IKC @ W_pred @ IKC.T + gain @ R @ gain.T
+                    np.linalg.cholesky(0.5 * (W + W.T))
+                    ok = np.all(np.isfinite(W)) and np.abs(W).max() <= hi
+                except np.linalg.LinAlgError:
+                    ok = False
+            if not ok:
+                raise ConfigError(
+                    f"a Kalman step from the initial belief N(x0, W0) with k = {k} is not"
+                    " finite and positive definite: the model is numerically unusable (check"
+                    " Q, W0, dt and the sensing parameters)",
+                    field="W0",
+                )
 
     # -- named scenarios ---------------------------------------------------------------
     @classmethod
@@ -351,13 +445,18 @@ def _apply_overrides(base: Scenario, overrides: dict[str, Any], source: str | No
         else:
             parts.setdefault(part, {})[attr] = value
     try:
-        kwargs = {p: dataclasses.replace(getattr(base, p), **kv) for p, kv in parts.items()}
-        default_w0 = np.array_equal(base.W0, base.dynamics.Q)
-        if "W0" not in top and "dynamics" in kwargs and default_w0:
-            top["W0"] = kwargs["dynamics"].Q  # keep the documented default W0 = Q
-        return dataclasses.replace(base, **kwargs, **top)
+        with np.errstate(all="ignore"):
+            return _replace(base, parts, top)
     except ConfigError as exc:
         raise exc.located(source) if source else exc from None
+
+
+def _replace(base: Scenario, parts: dict[str, dict[str, Any]], top: dict[str, Any]) -> Scenario:
+    kwargs = {p: dataclasses.replace(getattr(base, p), **kv) for p, kv in parts.items()}
+    default_w0 = np.array_equal(base.W0, base.dynamics.Q)
+    if "W0" not in top and "dynamics" in kwargs and default_w0:
+        top["W0"] = kwargs["dynamics"].Q  # keep the documented default W0 = Q
+    return dataclasses.replace(base, **kwargs, **top)
 
 
 def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
@@ -378,11 +477,11 @@ def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
     ConfigError
         Unknown name or key, malformed file, or an invalid value.
     """
-    name = str(name_or_path)
-    if name in SCENARIO_NAMES:
-        base = SCENARIO_NAMES[name]()
+    if isinstance(name_or_path, str) and name_or_path in SCENARIO_NAMES:
+        base = SCENARIO_NAMES[name_or_path]()
         return _apply_overrides(base, overrides, source="argument") if overrides else base
-    path = Path(name_or_path)
+    path = as_path("scenario", name_or_path)
+    name = str(path)
     if path.suffix != ".toml" and not path.exists():
         raise ConfigError(
             f"unknown scenario; expected one of {', '.join(SCENARIO_NAMES)} or a .toml file",
@@ -391,26 +490,12 @@ def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
         )
     data = read_toml(path)
     base_name = data.pop("base", "paper")
-    if base_name not in SCENARIO_NAMES:
+    if not isinstance(base_name, str) or base_name not in SCENARIO_NAMES:
         raise ConfigError(
-            f"expected one of {', '.join(SCENARIO_NAMES)}, got {base_name!r}",
+            f"expected one of {', '.join(SCENARIO_NAMES)}, got {short_repr(base_name)}",
             field="base",
             source=str(path),
         )
     data.setdefault("name", path.stem)
     scen = _apply_overrides(SCENARIO_NAMES[base_name](), data, source=str(path))
     return _apply_overrides(scen, overrides, source="argument") if overrides else scen
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; missing or malformed files raise :class:`ConfigError`."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError("file not found", source=str(path)) from None
-    except IsADirectoryError:
-        raise ConfigError("expected a TOML file, got a directory", source=str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"malformed TOML ({exc})", source=str(path)) from None

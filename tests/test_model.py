@@ -116,3 +116,55 @@ def test_direct_construction_validates():
         SensingModel(K=-1)
     with pytest.raises(ConfigError, match="field 'alpha'"):
         GoalPrior(alpha=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"alpha": 1e308}, "alpha"),
+        ({"snr": 1e308}, "snr"),
+        ({"snr": 5e-324}, "snr"),
+        ({"bandwidth_hz": 1e308}, "bandwidth_hz"),
+        ({"sigma_theta_deg": 1e308}, "sigma_theta_deg"),
+        ({"sigma_theta_deg": 5e-324}, "sigma_theta_deg"),
+        ({"Q": [1e308, 1, 1, 1]}, "Q"),
+        ({"Q": [1e-300] * 4}, "Q"),
+        ({"W0": [1e200] * 4}, "W0"),
+        ({"K": 2**63}, "K"),
+        ({"K": 1e9}, "K"),
+        ({"steps": 10**12}, "steps"),
+        # in range one by one, but the ranging variance underflows: caught when built
+        ({"snr": 1e40, "bandwidth_hz": 1e30}, "snr"),
+        # in range one by one, but the sensing cost alpha k^2 overflows
+        ({"alpha": 1e48, "K": 60000}, "alpha"),
+        # a control cost beyond 1e50 at the initial state
+        ({"x0": [1e40, 0, 0, 0], "Q_goal": [1e30] * 4}, "x0"),
+    ],
+)
+def test_numerical_overflow_is_an_input_error_when_built(kwargs, field):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning on the way to the error
+        with pytest.raises(ConfigError, match=f"field '{field}'"):
+            load_scenario("paper", **kwargs)
+
+
+def test_scenario_limits_are_inclusive():
+    from scc_opt.validation import MAX_K, MAX_STEPS
+
+    sc = load_scenario("paper", K=MAX_K, steps=MAX_STEPS, alpha=1e-12)
+    assert sc.sensing.K == MAX_K and sc.steps == MAX_STEPS
+    assert sc.k_star() == MAX_K  # sqrt(beta / alpha) = 1e6 > K: all of them
+
+
+@pytest.mark.parametrize("base", [[1], 1, True, {"a": 1}, "papr"])
+def test_scenario_file_base_must_be_a_name(tmp_path, base):
+    import json
+
+    p = tmp_path / "s.toml"
+    p.write_text(f"base = {json.dumps(base)}\n".replace("True", "true").replace(": ", " = "))
+    if isinstance(base, dict):
+        p.write_text("base = { a = 1 }\n")
+    with pytest.raises(ConfigError, match="field 'base'"):
+        load_scenario(p)

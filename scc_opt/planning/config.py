@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..model import Scenario, read_toml
+from ..model import Scenario
+from ..tomlio import read_toml
 from .base import Planner, planner_class
 
 __all__ = ["PlannerSpec", "load_planner_spec", "load_planner", "config_dirs", "find_config"]
