@@ -41,11 +41,25 @@ import numpy as np
 from scipy import stats
 
 from .errors import ConfigError
-from .model import SCENARIO_OVERRIDES, Scenario, load_scenario, read_toml
+from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario
 from .planning.base import OPTIMAL_STATUSES, planner_class
 from .planning.config import PlannerSpec, find_config, load_planner_spec
 from .simulation import simulate
-from .validation import as_finite, as_int
+from .tomlio import read_toml
+from .validation import (
+    MAX_ROWS,
+    MAX_SEED,
+    MAX_SEEDS,
+    MAX_STEPS,
+    MAX_TOTAL_STEPS,
+    as_finite,
+    as_int,
+    as_name,
+    as_path,
+    as_str,
+    fmt_limit,
+    short_repr,
+)
 
 __all__ = ["Experiment", "Row", "load_experiment", "run_experiment", "summarize"]
 
@@ -110,10 +124,99 @@ def _fmt(v) -> str:
 def load_experiment(
     path_or_name: str | Path, seeds: int | None = None, steps: int | None = None
 ) -> Experiment:
-    """Read and fully validate an experiment (and every planner/scenario it names)."""
+    """Read and fully validate an experiment (and every planner/scenario it names).
+
+    Parameters
+    ----------
+    path_or_name : str or Path
+        An experiment TOML file, or the name of one in ``experiments/``.
+    seeds, steps : int, optional
+        Override the file's ``seeds`` / ``steps`` (the file's values are still
+        validated).
+
+    Returns
+    -------
+    Experiment
+        With every planner already built once for its scenario, so that any
+        error surfaces before a run starts.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the field. Sizes are capped: ``seeds <= MAX_SEEDS``,
+        ``steps <= MAX_STEPS``, at most ``MAX_ROWS`` rows (planners x sweep
+        points) and ``rows x seeds x steps <= MAX_TOTAL_STEPS``.
+    """
+    as_path(None, path_or_name)
     path = find_config("experiments", path_or_name)
     src = str(path)
     data = read_toml(path)
+    top = _parse_top(data, path, src)
+    base = _parse_scenario(data, path, src)
+    seed_values, n_steps = _parse_sizes(data, src, base, seeds, steps)
+    specs = _parse_planners(data, path, src)
+    sweep = _parse_sweep(data, src, specs)
+    names = [s.name for s in specs]
+    refs = _parse_references(data, src, names)
+    pairs = _parse_paired(data, src, names)
+    rows = _build_rows(base, specs, sweep, src)
+    total = len(rows) * len(seed_values) * n_steps
+    if total > MAX_TOTAL_STEPS:
+        raise ConfigError(
+            f"{len(rows)} rows x {len(seed_values)} seeds x {n_steps} steps = {total} steps;"
+            f" the limit is {fmt_limit(MAX_TOTAL_STEPS)} (use fewer seeds, steps or sweep points)",
+            field="steps",
+            source=src,
+        )
+    for row in rows:  # build each planner once now: errors surface before any run starts
+        row.planner.build(row.scenario)
+    return Experiment(
+        name=top["name"],
+        scenario=base,
+        rows=tuple(rows),
+        seeds=seed_values,
+        steps=n_steps,
+        description=top["description"],
+        sweep=sweep,
+        references=refs,
+        paired=pairs,
+        source=src,
+    )
+
+
+def _located(fn, *args, source: str, **kwargs):
+    """Call a validator, attributing its ConfigError to ``source``."""
+    try:
+        return fn(*args, **kwargs)
+    except ConfigError as exc:
+        raise exc.located(source) from None
+
+
+def _table(data: dict, key: str, src: str, default):
+    """``data[key]`` if it is a TOML table (dict), else a ConfigError."""
+    val = data.get(key, default)
+    if not isinstance(val, dict):
+        raise ConfigError(f"expected a table, got {short_repr(val)}", field=key, source=src)
+    return val
+
+
+def _array(data: dict, key: str, src: str, default):
+    """``data[key]`` if it is a TOML array (list), else a ConfigError."""
+    val = data.get(key, default)
+    if not isinstance(val, list):
+        raise ConfigError(f"expected a list, got {short_repr(val)}", field=key, source=src)
+    return val
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except (OSError, ValueError):
+        return False
+
+
+def _parse_top(data: dict, path: Path, src: str) -> dict[str, Any]:
+    """Unknown keys, ``name`` (a plain name: it names the results folder), ``description``."""
     for key in data:
         if key not in _KEYS:
             raise ConfigError(
@@ -121,54 +224,89 @@ def load_experiment(
                 field=key,
                 source=src,
             )
+    return {
+        "name": _located(as_name, "name", data.get("name", path.stem), source=src),
+        "description": _located(as_str, "description", data.get("description", ""), source=src),
+    }
 
-    def need(key, kind, default=None):
-        val = data.get(key, default)
-        if val is None:
-            raise ConfigError("missing required key", field=key, source=src)
-        if not isinstance(val, kind):
-            raise ConfigError(
-                f"expected {kind.__name__ if isinstance(kind, type) else kind}, got {val!r}",
-                field=key,
-                source=src,
-            )
-        return val
 
-    name = need("name", str, path.stem)
-    description = need("description", str, "")
-    scen_ref = need("scenario", str, "paper")
-    scen_path = path.parent / scen_ref
-    scen_arg = scen_path if scen_ref.endswith(".toml") and scen_path.exists() else scen_ref
-    overrides = need("scenario_overrides", dict, {})
+def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
+    """``scenario`` (a name, or a TOML path relative to the experiment) and its overrides."""
+    ref = _located(as_str, "scenario", data.get("scenario", "paper"), source=src, max_len=4095)
+    overrides = _table(data, "scenario_overrides", src, {})
     try:
-        base = load_scenario(scen_arg)
-        base = base.replace(**overrides) if overrides else base
+        if ref in SCENARIO_NAMES:
+            arg: str | Path = ref
+        else:
+            as_path("scenario", ref)
+            rel = path.parent / ref
+            arg = rel if ref.endswith(".toml") and _exists(rel) else ref
+        base = load_scenario(arg)
     except ConfigError as exc:
+        if exc.source and exc.source != src:  # the scenario file's own error, via this field
+            raise ConfigError(str(exc), field="scenario", source=src) from None
         raise exc.located(src) from None
     try:
-        n_seeds = as_int("seeds", seeds if seeds is not None else data.get("seeds", 20), minimum=1)
-        seed_start = as_int("seed_start", data.get("seed_start", 0), minimum=0)
-        n_steps = as_int(
-            "steps", steps if steps is not None else data.get("steps", base.steps), minimum=1
+        return base.replace(**overrides) if overrides else base
+    except ConfigError as exc:
+        raise exc.located(src) from None
+
+
+def _parse_sizes(
+    data: dict, src: str, base: Scenario, seeds: int | None, steps: int | None
+) -> tuple[tuple[int, ...], int]:
+    """``seeds``, ``seed_start``, ``steps`` (the file's values even when overridden)."""
+
+    def n_seeds(value, source):
+        return _located(as_int, "seeds", value, source=source, minimum=1, maximum=MAX_SEEDS)
+
+    def n_steps(value, source):
+        return _located(as_int, "steps", value, source=source, minimum=1, maximum=MAX_STEPS)
+
+    file_seeds = n_seeds(data.get("seeds", 20), src)
+    file_steps = n_steps(data.get("steps", base.steps), src)
+    count = file_seeds if seeds is None else n_seeds(seeds, "argument")
+    n = file_steps if steps is None else n_steps(steps, "argument")
+    start = _located(
+        as_int, "seed_start", data.get("seed_start", 0), source=src, minimum=0, maximum=MAX_SEED
+    )
+    if start + count - 1 > MAX_SEED:
+        raise ConfigError(
+            f"the last seed, seed_start + seeds - 1 = {start + count - 1}, exceeds"
+            f" {fmt_limit(MAX_SEED)}",
+            field="seed_start",
+            source=src,
         )
-    except ConfigError as exc:
-        raise exc.located(src) from None
-    names = need("planners", list)
-    if not names or not all(isinstance(n, str) for n in names):
+    return tuple(range(start, start + count)), n
+
+
+def _parse_planners(data: dict, path: Path, src: str) -> list[PlannerSpec]:
+    """``planners``: a non-empty list of planner names or paths, with unique names."""
+    if "planners" not in data:
+        raise ConfigError("missing required key", field="planners", source=src)
+    names = _array(data, "planners", src, None)
+    if not names or not all(isinstance(n, str) and n for n in names):
         raise ConfigError("expected a non-empty list of planner names", "planners", src)
     specs = []
     for i, n in enumerate(names):
+        where = f"planners[{i}]"
         try:
+            as_path(where, n)
             ppath = find_config("planners", n, relative_to=path.parent)
         except ConfigError as exc:
-            raise ConfigError(
-                f"unknown planner {n!r}: {exc.reason}", f"planners[{i}]", src
-            ) from None
+            raise ConfigError(f"unknown planner {n!r}: {exc.reason}", where, src) from None
+        except OSError as exc:
+            raise ConfigError(f"cannot look up planner {n!r}: {exc.strerror}", where, src) from None
         specs.append(load_planner_spec(ppath))
     if len({s.name for s in specs}) != len(specs):
         raise ConfigError("planner names must be unique", field="planners", source=src)
+    return specs
 
-    sweep = need("sweep", dict, {})
+
+def _parse_sweep(data: dict, src: str, specs: list[PlannerSpec]) -> dict[str, list]:
+    """``[sweep]``: key = non-empty list; scenario keys or options of a listed planner."""
+    sweep = _table(data, "sweep", src, {})
+    points = 1
     for key, vals in sweep.items():
         if not isinstance(vals, list) or not vals:
             raise ConfigError("expected a non-empty list of values", f"sweep.{key}", src)
@@ -186,7 +324,20 @@ def load_experiment(
                 field=f"sweep.{key}",
                 source=src,
             )
+        points *= len(vals)
+        if points > MAX_ROWS:
+            raise ConfigError(
+                f"the sweep has more than {MAX_ROWS} points (the limit of rows)",
+                field=f"sweep.{key}",
+                source=src,
+            )
+    return sweep
 
+
+def _build_rows(
+    base: Scenario, specs: list[PlannerSpec], sweep: dict[str, list], src: str
+) -> list[Row]:
+    """One row per planner and sweep point it depends on (at most ``MAX_ROWS``)."""
     rows: list[Row] = []
     seen = set()
     keys = list(sweep)
@@ -196,7 +347,8 @@ def load_experiment(
         try:
             scen = base.replace(**scen_over) if scen_over else base
         except ConfigError as exc:
-            raise ConfigError(exc.reason, f"sweep.{exc.field}", src) from None
+            field = f"sweep.{exc.field}" if exc.field else "sweep"
+            raise ConfigError(exc.reason, field, src) from None
         for spec in specs:
             opt_over = {k: v for k, v in point.items() if k in _option_names(spec)}
             used = {**scen_over, **opt_over}
@@ -204,6 +356,10 @@ def load_experiment(
             if ident in seen:
                 continue  # this planner does not depend on the swept key
             seen.add(ident)
+            if len(rows) == MAX_ROWS:
+                raise ConfigError(
+                    f"more than {MAX_ROWS} rows (planners x sweep points)", "sweep", src
+                )
             row_spec = spec.with_options(**opt_over) if opt_over else spec
             horizon = row_spec.options.get("horizon", 1)
             params = {"alpha": scen.goal.alpha, "horizon": horizon, **opt_over}
@@ -217,12 +373,18 @@ def load_experiment(
                     tuple(sorted(opt_over.items())),
                 )
             )
+    return rows
 
-    for row in rows:  # build each planner once now: errors surface before any run starts
-        row.planner.build(row.scenario)
 
-    refs = need("reference", list, [])
-    names_set = {s.name for s in specs}
+def _planner_name(value, field: str, src: str, names: list[str]) -> str:
+    if not isinstance(value, str) or value not in names:
+        raise ConfigError(f"not a planner of this experiment: {short_repr(value)}", field, src)
+    return value
+
+
+def _parse_references(data: dict, src: str, names: list[str]) -> tuple[dict, ...]:
+    """``[[reference]]``: a planner of the experiment, numeric params and metrics."""
+    refs = _array(data, "reference", src, [])
     for i, ref in enumerate(refs):
         where = f"reference[{i}]"
         if not isinstance(ref, dict) or "planner" not in ref:
@@ -230,10 +392,7 @@ def load_experiment(
         bad = set(ref) - {"planner", "params", *_METRICS}
         if bad:
             raise ConfigError(f"unknown keys {sorted(bad)}", where, src)
-        if ref["planner"] not in names_set:
-            raise ConfigError(
-                f"not a planner of this experiment: {ref['planner']!r}", f"{where}.planner", src
-            )
+        _planner_name(ref["planner"], f"{where}.planner", src, names)
         params = ref.get("params", {})
         if not isinstance(params, dict):
             raise ConfigError("expected a table of parameter values", f"{where}.params", src)
@@ -242,30 +401,18 @@ def load_experiment(
         for m in _METRICS:
             if m in ref:
                 as_number(f"{where}.{m}", ref[m], src)
-    paired = need("paired", list, [])
+    return tuple(refs)
+
+
+def _parse_paired(data: dict, src: str, names: list[str]) -> tuple[tuple[str, str], ...]:
+    """``[[paired]]``: tables with exactly the keys ``a`` and ``b``, both planners."""
     pairs = []
-    for i, pr in enumerate(paired):
+    for i, pr in enumerate(_array(data, "paired", src, [])):
         if not isinstance(pr, dict) or set(pr) != {"a", "b"}:
             raise ConfigError("expected a table with keys 'a' and 'b'", f"paired[{i}]", src)
-        for side in ("a", "b"):
-            if pr[side] not in {s.name for s in specs}:
-                raise ConfigError(
-                    f"not a planner of this experiment: {pr[side]!r}", f"paired[{i}].{side}", src
-                )
-        pairs.append((pr["a"], pr["b"]))
-
-    return Experiment(
-        name=name,
-        scenario=base,
-        rows=tuple(rows),
-        seeds=tuple(range(seed_start, seed_start + n_seeds)),
-        steps=n_steps,
-        description=description,
-        sweep=sweep,
-        references=tuple(refs),
-        paired=tuple(pairs),
-        source=src,
-    )
+        a, b = (_planner_name(pr[k], f"paired[{i}].{k}", src, names) for k in ("a", "b"))
+        pairs.append((a, b))
+    return tuple(pairs)
 
 
 def _option_names(spec: PlannerSpec) -> set[str]:
@@ -436,8 +583,9 @@ def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
     return out
 
 
-def progress_printer(stream=sys.stderr) -> Callable[[int, int], None] | None:
-    """A ``\\r``-progress callback when ``stream`` is a terminal, else None."""
+def progress_printer(stream=None) -> Callable[[int, int], None] | None:
+    """A ``\\r``-progress callback when ``stream`` (default: the current stderr) is a terminal."""
+    stream = sys.stderr if stream is None else stream
     if not stream.isatty():
         return None
 

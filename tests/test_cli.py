@@ -116,6 +116,39 @@ BAD_CASES = {
         'planners = ["greedy"]\n[[reference]]\nplanner = "greedy"\ncontrol_cost = "x"\n',
         "field 'reference\\[0\\].control_cost'",
     ),
+    # one section parser each: the section's type, then its contents
+    "planners not a list": ('planners = "greedy"\n', "field 'planners': expected a list"),
+    "planners missing": ("seeds = 2\n", "field 'planners': missing"),
+    "overrides not a table": (
+        'planners = ["greedy"]\nscenario_overrides = [1]\n',
+        "field 'scenario_overrides': expected a table",
+    ),
+    "sweep not a table": ('planners = ["greedy"]\nsweep = 5\n', "field 'sweep': expected a table"),
+    "reference not a list": (
+        'planners = ["greedy"]\nreference = 5\n',
+        "field 'reference': expected a list",
+    ),
+    "paired not a list": ('planners = ["greedy"]\npaired = "a"\n', "field 'paired'"),
+    "paired keys": (
+        'planners = ["greedy"]\n[[paired]]\na = "greedy"\n',
+        "field 'paired\\[0\\]': expected a table with keys",
+    ),
+    "name with a path": (
+        'name = "../x"\nplanners = ["greedy"]\n',
+        "field 'name': expected a plain",
+    ),
+    "seed_start beyond the last seed": (
+        'planners = ["greedy"]\nseeds = 3\nseed_start = 9223372036854775807\n',
+        "field 'seed_start'",
+    ),
+    "too many rows": (
+        'planners = ["greedy"]\n[sweep]\nalpha = ' + str([1e-3] * 1001) + "\n",
+        "field 'sweep.alpha': the sweep has more than 1000 points",
+    ),
+    "rows x seeds x steps": (
+        'planners = ["greedy", "aif-one-step"]\nseeds = 10000\nsteps = 1000\n',
+        "10\\*\\*7",
+    ),
 }
 
 
