@@ -2,17 +2,23 @@
 
 Commands
 --------
-``scc-opt run EXPERIMENT [--out DIR] [--seeds N] [--steps S] [--workers W]``
+``scc-opt run EXPERIMENT [--out DIR] [--force] [--seeds N] [--steps S] [--workers W]``
     Run an experiment TOML (a path or a name in ``experiments/``) and write
     ``summary.json``, ``runs.csv``, ``report.md`` and figures into ``DIR``
-    (default ``results/<experiment>``).
+    (default ``results/<experiment>``), with the marker file
+    ``.scc-opt-results.json`` listing them. An existing ``DIR`` is written
+    into only if it is empty or carries that marker, and then only the files
+    the marker lists are replaced; ``--force`` also writes into a non-empty
+    folder without it (overwriting only files with the tool's output names). A
+    symlink as ``DIR`` is refused.
 ``scc-opt list``
     The shipped planners and experiments.
 ``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
     Per-step plan latency of planners on the paper scenario.
 
 Bad input prints one line ``scc-opt: error: <file>: field '<f>': <what>`` and
-exits with code 2; Ctrl-C exits with 130 and leaves no partial output.
+exits with code 2, and nothing is written; Ctrl-C exits with 130 and leaves no
+partial output.
 """
 
 from __future__ import annotations
@@ -30,22 +36,31 @@ __all__ = ["main"]
 def _cmd_run(args) -> int:
     from .experiments import load_experiment, progress_printer, run_experiment, summarize
     from .report import check_output_dir, write_outputs
+    from .validation import MAX_SEEDS, MAX_STEPS, MAX_WORKERS, as_int, as_path
 
+    for opt, value, limit in (
+        ("--seeds", args.seeds, MAX_SEEDS),
+        ("--steps", args.steps, MAX_STEPS),
+    ):
+        if value is not None:
+            as_int(opt, value, minimum=1, maximum=limit)
+    workers = as_int("--workers", args.workers, minimum=1, maximum=MAX_WORKERS)
+    if args.out is not None:
+        as_path("--out", args.out)
+        check_output_dir(args.out, force=args.force)  # before the (slow) loading
     exp = load_experiment(args.experiment, seeds=args.seeds, steps=args.steps)
-    if args.workers < 1:
-        raise ConfigError(f"expected an integer >= 1, got {args.workers}", field="--workers")
-    out = check_output_dir(args.out if args.out else Path("results") / exp.name)
+    out = check_output_dir(args.out if args.out else Path("results") / exp.name, force=args.force)
     n_runs = len(exp.rows) * len(exp.seeds)
     print(
         f"scc-opt: {exp.name}: {len(exp.rows)} rows x {len(exp.seeds)} seeds = {n_runs} runs"
-        f" of {exp.steps} steps, {args.workers} worker(s)",
+        f" of {exp.steps} steps, {workers} worker(s)",
         file=sys.stderr,
     )
     t0 = time.perf_counter()
-    results = run_experiment(exp, workers=args.workers, progress=progress_printer())
+    results = run_experiment(exp, workers=workers, progress=progress_printer())
     summary = summarize(exp, results)
     try:
-        write_outputs(out, exp, summary, results, figures=not args.no_figures)
+        write_outputs(out, exp, summary, results, figures=not args.no_figures, force=args.force)
     except OSError as exc:
         raise ConfigError(f"cannot write {out}: {exc.strerror or exc}", field="--out") from None
     print(f"scc-opt: wrote {out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -70,9 +85,9 @@ def _print_table(summary: dict) -> None:
 
 
 def _cmd_list(args) -> int:
-    from .model import read_toml
     from .planning.base import planner_types
     from .planning.config import config_dirs
+    from .tomlio import read_toml
 
     for kind in ("planners", "experiments"):
         print(f"{kind}:")
@@ -104,7 +119,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run an experiment")
     r.add_argument("experiment", help="experiment TOML path or shipped name")
-    r.add_argument("--out", help="output folder (default results/<experiment>)")
+    r.add_argument(
+        "--out",
+        help="output folder (default results/<experiment>); an existing folder is written"
+        " into only if it is empty or a results folder of this tool (it carries"
+        " .scc-opt-results.json), and then only the files listed there are replaced;"
+        " a symlink is refused",
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="also write into a non-empty --out folder that is not a results folder of this"
+        " tool, overwriting only files with the tool's output names (summary.json, runs.csv,"
+        " report.md, the figures, the marker); nothing else is touched",
+    )
     r.add_argument("--seeds", type=int, help="number of seeds (overrides the file)")
     r.add_argument("--steps", type=int, help="steps per run (overrides the file)")
     r.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")

@@ -1,8 +1,9 @@
 """Outputs of an experiment: ``summary.json``, ``runs.csv``, ``report.md`` and PNG figures.
 
 :func:`write_outputs` writes everything into a temporary sibling folder and
-renames it into place at the end, so an interrupted or failed run never leaves
-a half-written results folder.
+moves it into place at the end, so an interrupted or failed run never leaves
+a half-written results folder, and it never removes or overwrites a file the
+tool did not write (see :mod:`scc_opt.outdir` for the rules of ``--out``).
 """
 
 from __future__ import annotations
@@ -11,49 +12,53 @@ import csv
 import json
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ConfigError
 from .experiments import Experiment
+from .outdir import MARKER, OUTPUT_NAMES, inspect_output_dir, install_outputs
+from .validation import as_path
 
-__all__ = ["write_outputs", "render_report", "known_discrepancies", "check_output_dir"]
+__all__ = [
+    "write_outputs",
+    "render_report",
+    "known_discrepancies",
+    "check_output_dir",
+    "MARKER",
+    "OUTPUT_NAMES",
+]
 
 
-def check_output_dir(out_dir: str | Path) -> Path:
-    """Validate ``--out`` before any run: it will be replaced as a whole at the end.
+def check_output_dir(out_dir: str | Path, force: bool = False) -> Path:
+    """Validate ``--out`` before any run; creates nothing.
 
-    Refused: the current folder or one of its parents, an existing file, and an existing
-    non-empty folder that is not a previous results folder (one with a ``summary.json``).
-    The parent folder is created here, so that an unwritable location fails now.
+    Refused (:class:`ConfigError`, field ``--out``): the current folder or one
+    of its parents, a symbolic link, an existing file, a folder the tool may not
+    write into (see :func:`scc_opt.outdir.inspect_output_dir`; ``force`` allows
+    a non-empty folder it does not own), and a location whose nearest existing
+    parent is not a writable folder.
     """
-    out = Path(out_dir)
-    res = out.resolve()
+    out = as_path("--out", out_dir)
+    try:
+        res = out.resolve()
+    except (OSError, RuntimeError) as exc:
+        raise ConfigError(f"cannot resolve {out}: {exc}", field="--out") from None
     cwd = Path.cwd().resolve()
     if res == cwd or res in cwd.parents or res == Path(res.anchor):
         raise ConfigError(
             f"refusing to replace {res} (the current folder or one of its parents)",
             field="--out",
         )
-    if res.exists() and not res.is_dir():
-        raise ConfigError(f"{out} exists and is not a folder", field="--out")
-    if res.is_dir() and any(res.iterdir()) and not (res / "summary.json").is_file():
-        raise ConfigError(
-            f"{out} exists, is not empty and is not a previous results folder (no"
-            " summary.json): refusing to replace it",
-            field="--out",
-        )
-    try:
-        res.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create {res.parent}: {exc.strerror}", field="--out") from None
-    try:  # probe: the outputs are first written to a temporary sibling folder
-        os.rmdir(tempfile.mkdtemp(prefix=f".{res.name}.probe-", dir=res.parent))
-    except OSError as exc:
-        raise ConfigError(f"cannot write in {res.parent}: {exc.strerror}", field="--out") from None
+    inspect_output_dir(out, force)
+    parent = Path(os.path.abspath(out)).parent
+    while not os.path.lexists(parent):  # the nearest existing parent: created only at the end
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(f"cannot create {out}: {parent} is not a folder", field="--out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot write in {parent}: permission denied", field="--out")
     return out
 
 
@@ -73,7 +78,7 @@ def _params(p: dict) -> str:
 
 
 def known_discrepancies(exp: Experiment) -> list[str]:
-    """Known differences between the paper and what we can reproduce (SPEC sec. 1)."""
+    """Known differences between the paper and what we can reproduce."""
     sc = exp.scenario
     ks = np.arange(1, sc.sensing.K + 1)
     js = sc.sensing_cost(ks)
@@ -377,26 +382,40 @@ def _jsonable(o):
 
 
 def write_outputs(
-    out_dir: Path, exp: Experiment, summary: dict, results: list[dict], figures: bool = True
+    out_dir: Path,
+    exp: Experiment,
+    summary: dict,
+    results: list[dict],
+    figures: bool = True,
+    force: bool = False,
 ) -> Path:
-    """Write all outputs atomically into ``out_dir`` (replacing an existing folder)."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    tmp.chmod(0o755)  # mkdtemp makes it private
-    try:
+    """Write all outputs into ``out_dir`` (see :mod:`scc_opt.outdir` for what is replaced).
+
+    Parameters
+    ----------
+    out_dir : Path
+    exp, summary, results :
+        The experiment, its summary and its per-run results.
+    figures : bool
+        Also write the PNG figures.
+    force : bool
+        Write into a non-empty folder the tool does not own (only files with
+        the tool's output names are overwritten there).
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+    """
+
+    def write(tmp: Path) -> list[str]:
         figs = _figures(tmp, exp, summary, results) if figures else []
         (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
         _write_csv(tmp / "runs.csv", exp, results)
         (tmp / "report.md").write_text(render_report(exp, summary, figs))
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old-{tmp.name[-8:]}")
-            out_dir.rename(old)
-            tmp.rename(out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+        return ["summary.json", "runs.csv", "report.md", *figs]
+
+    from . import __version__
+
+    info = {"version": __version__, "experiment": exp.name}
+    return install_outputs(out_dir, write, force=force, info=info)

@@ -326,10 +326,10 @@ def test_out_folder_safety(tmp_path, monkeypatch, capsys):
         assert run_cli("run", "smoke", "--out", out) == 2
         assert msg in capsys.readouterr().err
     assert (user / "notes.txt").read_text() == "keep me"
-    # a previous results folder is replaced as a whole
+    # a previous results folder: its own files are replaced, a user's file next to them is kept
     prev = tmp_path / "prev"
     assert run_cli("run", "smoke", "--out", prev, "--no-figures") == 0
     (prev / "stale.txt").write_text("old")
     assert run_cli("run", "smoke", "--out", prev, "--no-figures") == 0
-    assert not (prev / "stale.txt").exists() and (prev / "summary.json").is_file()
+    assert (prev / "stale.txt").read_text() == "old" and (prev / "summary.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "mine", "prev"]

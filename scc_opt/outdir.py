@@ -1,0 +1,325 @@
+"""Results folders that never destroy a user's file.
+
+A results folder written by ``scc-opt run`` carries a marker file,
+:data:`MARKER` (``.scc-opt-results.json``), recording every file the tool
+wrote there with its SHA-256. The rules for ``--out DIR``:
+
+- ``DIR`` does not exist: it is created (with its missing parents) when the
+  results are written, atomically (a temporary sibling folder renamed into
+  place). On an error exit nothing is created, not even the parents.
+- ``DIR`` is an empty folder, or a folder holding only files listed in its
+  marker and unchanged since: replaced atomically as a whole.
+- ``DIR`` carries a valid marker and also holds other files (a user's
+  ``thesis.tex``): only the files the marker lists are replaced or removed,
+  one by one (each atomically); every other file is kept.
+- Refused (exit 2) unless ``force``: a non-empty folder without a valid
+  marker, or one holding a file with one of the tool's output names
+  (:data:`OUTPUT_NAMES`) that the marker does not list or that was changed
+  since the tool wrote it. With ``force`` the tool writes its files into such
+  a folder, overwriting only files with its output names; it removes nothing
+  else.
+- Always refused: a symlink as ``DIR`` (the tool never writes through a
+  link), an existing non-folder, an output name that is a folder, the current
+  folder or one of its parents.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import stat
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ConfigError
+from .validation import as_path
+
+__all__ = ["MARKER", "OUTPUT_NAMES", "OutputDir", "inspect_output_dir", "install_outputs"]
+
+#: The marker file of a results folder.
+MARKER = ".scc-opt-results.json"
+#: Every name the tool may write into a results folder (besides the marker).
+OUTPUT_NAMES = (
+    "summary.json",
+    "runs.csv",
+    "report.md",
+    "trajectory.png",
+    "subcarriers.png",
+    "cumulative_costs.png",
+    "alpha_tradeoff.png",
+    "horizon.png",
+)
+_MAX_MARKER_BYTES = 1 << 20
+_FIELD = "--out"
+
+
+@dataclass(frozen=True)
+class OutputDir:
+    """What :func:`inspect_output_dir` found at an output location.
+
+    Attributes
+    ----------
+    path : Path
+        The folder as given.
+    exists : bool
+        Whether it exists (as a folder).
+    owned : dict
+        Output names currently present that the tool wrote (listed in the marker
+        and unchanged): name -> SHA-256.
+    others : tuple of str
+        Entries the tool did not write and will never touch.
+    forced : tuple of str
+        Entries with an output name (or the marker name) that the tool did not
+        write: overwritten only because ``force`` was given.
+    """
+
+    path: Path
+    exists: bool
+    owned: dict[str, str] = field(default_factory=dict)
+    others: tuple[str, ...] = ()
+    forced: tuple[str, ...] = ()
+
+    @property
+    def whole(self) -> bool:
+        """True when the folder may be replaced as a whole (it holds only the tool's files)."""
+        return not self.others and not self.forced
+
+
+def _sha256(path: Path) -> str | None:
+    """SHA-256 of a regular file (not a symlink), or None."""
+    try:
+        st = os.lstat(path)
+        if not stat.S_ISREG(st.st_mode):
+            return None
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        return h.hexdigest()
+    except OSError:
+        return None
+
+
+def _read_marker(folder: Path) -> dict[str, list[str]] | None:
+    """The marker's ``files`` table (name -> accepted SHA-256s), or None if absent/invalid."""
+    p = folder / MARKER
+    try:
+        st = os.lstat(p)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > _MAX_MARKER_BYTES:
+            return None
+        doc = json.loads(p.read_bytes().decode("utf-8"))
+    except (OSError, ValueError):
+        return None
+    files = doc.get("files") if isinstance(doc, dict) and doc.get("tool") == "scc-opt" else None
+    if not isinstance(files, dict):
+        return None
+    out: dict[str, list[str]] = {}
+    for name, hashes in files.items():
+        if name not in OUTPUT_NAMES or not isinstance(hashes, list):
+            return None  # a marker never lists anything but the tool's own names
+        if not all(isinstance(h, str) and len(h) == 64 for h in hashes):
+            return None
+        out[name] = hashes
+    return out
+
+
+def _refuse(msg: str) -> ConfigError:
+    return ConfigError(msg, field=_FIELD)
+
+
+def inspect_output_dir(out_dir: str | os.PathLike, force: bool = False) -> OutputDir:
+    """Decide whether results may be written at ``out_dir`` (see the module doc).
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+    force : bool
+        Allow writing into a non-empty folder the tool does not own (only the
+        tool's output names are overwritten there).
+
+    Raises
+    ------
+    ConfigError
+        With field ``--out``, when the location is refused.
+    """
+    out = as_path(_FIELD, out_dir)
+    try:
+        st = os.lstat(out)
+    except FileNotFoundError:
+        return OutputDir(out, exists=False)
+    except OSError as exc:
+        raise _refuse(f"cannot use {out}: {exc.strerror}") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise _refuse(f"{out} is a symbolic link: refusing to write through it (give its target)")
+    if not stat.S_ISDIR(st.st_mode):
+        raise _refuse(f"{out} exists and is not a folder")
+    try:
+        entries = sorted(os.listdir(out))
+    except OSError as exc:
+        raise _refuse(f"cannot list {out}: {exc.strerror}") from None
+    if not entries:
+        return OutputDir(out, exists=True)
+    listed = _read_marker(out) if MARKER in entries else None
+    owned: dict[str, str] = {}
+    others, forced, problems = [], [], []
+    for name in entries:
+        if name == MARKER:
+            if listed is None:
+                forced.append(name)
+                problems.append(f"{MARKER} is not a valid marker of this tool")
+            continue
+        if name not in OUTPUT_NAMES:
+            others.append(name)
+            continue
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            raise _refuse(f"{p} is a folder: refusing to replace it")
+        digest = _sha256(p)
+        if listed is not None and digest is not None and digest in listed.get(name, ()):
+            owned[name] = digest
+        else:
+            forced.append(name)
+            why = "not listed in" if listed is None or name not in listed else "changed since"
+            problems.append(f"{name} is {why} the tool's marker")
+    if listed is None and not force:
+        raise _refuse(
+            f"{out} exists, is not empty and is not a previous results folder (no valid"
+            f" {MARKER}): refusing to write into it (--force writes the tool's files into it,"
+            " overwriting only files with its output names)"
+        )
+    if forced and not force:
+        raise _refuse(f"{out}: {problems[0]}: refusing to overwrite it (move it away, or --force)")
+    return OutputDir(out, exists=True, owned=owned, others=tuple(others), forced=tuple(forced))
+
+
+def _marker_text(files: dict[str, list[str]], info: dict) -> str:
+    doc = {"tool": "scc-opt", **info, "files": dict(sorted(files.items()))}
+    return json.dumps(doc, indent=2) + "\n"
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Create the missing parents of ``folder``; returns those created (deepest last)."""
+    missing = []
+    p = folder.parent
+    while not os.path.lexists(p):
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    created = []
+    try:
+        for d in reversed(missing):
+            os.mkdir(d)
+            created.append(d)
+    except OSError:
+        _remove_dirs(created)
+        raise
+    return created
+
+
+def _remove_dirs(created: list[Path]) -> None:
+    for d in reversed(created):
+        with contextlib.suppress(OSError):
+            os.rmdir(d)  # only if still empty
+
+
+def install_outputs(
+    out_dir: str | os.PathLike,
+    write: Callable[[Path], list[str]],
+    force: bool = False,
+    info: dict | None = None,
+) -> Path:
+    """Write results into a temporary folder with ``write``, then move them to ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Checked again now with :func:`inspect_output_dir` (it may have changed
+        during the run).
+    write : callable
+        ``write(tmp_folder) -> names``: writes the files (names among
+        :data:`OUTPUT_NAMES`) into ``tmp_folder``.
+    force : bool
+        See :func:`inspect_output_dir`.
+    info : dict, optional
+        Extra entries of the marker (e.g. the experiment's name).
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+    """
+    target = inspect_output_dir(out_dir, force)
+    out = target.path
+    created = _make_parents(out)
+    tmp: Path | None = None
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        tmp.chmod(0o755)  # mkdtemp makes it private
+        names = write(tmp)
+        new = {}
+        for n in names:
+            if n not in OUTPUT_NAMES:
+                raise ValueError(f"not an output name: {n!r}")
+            digest = _sha256(tmp / n)
+            if digest is None:
+                raise ValueError(f"output {n!r} was not written")
+            new[n] = digest
+        (tmp / MARKER).write_text(_marker_text({n: [h] for n, h in new.items()}, info or {}))
+        if not target.exists:
+            os.rename(tmp, out)
+        elif target.whole:
+            _swap(tmp, out, target.owned)
+        else:
+            _update(tmp, out, target, new, info or {})
+        tmp = None
+    except BaseException:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)  # our own temporary folder
+        if not os.path.lexists(out):
+            _remove_dirs(created)
+        raise
+    return out
+
+
+def _swap(tmp: Path, out: Path, owned: dict[str, str]) -> None:
+    """Replace a folder holding only the tool's files by ``tmp``, as a whole."""
+    old = out.with_name(f".{out.name}.old-{tmp.name[-8:]}")
+    os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except BaseException:
+        os.rename(old, out)
+        raise
+    for name, digest in owned.items():  # remove only what is still the tool's file
+        if _sha256(old / name) == digest:
+            with contextlib.suppress(OSError):
+                os.unlink(old / name)
+    with contextlib.suppress(OSError):
+        os.unlink(old / MARKER)
+    try:
+        os.rmdir(old)
+    except OSError:  # something else appeared during the run: keep it, next to the results
+        pass
+
+
+def _update(tmp: Path, out: Path, target: OutputDir, new: dict[str, str], info: dict) -> None:
+    """Replace the tool's files inside a folder that holds other files too."""
+    pending = {n: [h] for n, h in target.owned.items()}
+    for n, h in new.items():
+        pending.setdefault(n, []).append(h)
+    interim = tmp / ".marker-pending"
+    interim.write_text(_marker_text(pending, info))
+    os.replace(interim, out / MARKER)  # covers old and new contents while files move
+    for name in new:
+        os.replace(tmp / name, out / name)
+    for name, digest in target.owned.items():
+        if name not in new and _sha256(out / name) == digest:
+            os.unlink(out / name)
+    os.replace(tmp / MARKER, out / MARKER)
+    os.rmdir(tmp)
