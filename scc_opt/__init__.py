@@ -3,32 +3,50 @@
 Data flow: :mod:`~scc_opt.model` -> :mod:`~scc_opt.inference` ->
 :mod:`~scc_opt.planning` -> :mod:`~scc_opt.simulation` ->
 :mod:`~scc_opt.experiments` -> :mod:`~scc_opt.cli`.
+
+The public names below are imported lazily, on first use (PEP 562), so that
+``import scc_opt.cli`` (the ``scc-opt`` command) starts without importing
+numpy, scipy and cvxpy; the command imports them once it handles Ctrl-C.
 """
 
-from .errors import ConfigError
-from .experiments import Experiment, load_experiment, run_experiment, summarize
-from .inference import Belief, free_energy, gaussian_vfe, predict, update
-from .model import (
-    Dynamics,
-    GoalPrior,
-    Scenario,
-    SensingModel,
-    Trajectory,
-    load_scenario,
-)
-from .planning import (
-    Plan,
-    Planner,
-    PlannerSpec,
-    load_planner,
-    load_planner_spec,
-    planner_types,
-)
-from .planning.qp import EFEOptions, EFEPlanner
-from .planning.sensing import CoupledSensing, SensingResult
-from .simulation import Run, simulate
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+# public name -> submodule that defines it
+_EXPORTS = {
+    "ConfigError": "errors",
+    "Experiment": "experiments",
+    "load_experiment": "experiments",
+    "run_experiment": "experiments",
+    "summarize": "experiments",
+    "Belief": "inference",
+    "free_energy": "inference",
+    "gaussian_vfe": "inference",
+    "predict": "inference",
+    "update": "inference",
+    "Dynamics": "model",
+    "GoalPrior": "model",
+    "Scenario": "model",
+    "SensingModel": "model",
+    "Trajectory": "model",
+    "load_scenario": "model",
+    "Plan": "planning",
+    "Planner": "planning",
+    "PlannerSpec": "planning",
+    "load_planner": "planning",
+    "load_planner_spec": "planning",
+    "planner_types": "planning",
+    "EFEOptions": "planning.qp",
+    "EFEPlanner": "planning.qp",
+    "CoupledSensing": "planning.sensing",
+    "SensingResult": "planning.sensing",
+    "Run": "simulation",
+    "simulate": "simulation",
+}
 
 __all__ = [
     "Belief",
@@ -60,3 +78,35 @@ __all__ = [
     "summarize",
     "update",
 ]
+
+
+def __getattr__(name: str):
+    """Import a public name on first access (PEP 562)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later accesses skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
+    from .errors import ConfigError
+    from .experiments import Experiment, load_experiment, run_experiment, summarize
+    from .inference import Belief, free_energy, gaussian_vfe, predict, update
+    from .model import Dynamics, GoalPrior, Scenario, SensingModel, Trajectory, load_scenario
+    from .planning import (
+        Plan,
+        Planner,
+        PlannerSpec,
+        load_planner,
+        load_planner_spec,
+        planner_types,
+    )
+    from .planning.qp import EFEOptions, EFEPlanner
+    from .planning.sensing import CoupledSensing, SensingResult
+    from .simulation import Run, simulate

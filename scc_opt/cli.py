@@ -16,21 +16,34 @@ Commands
 ``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
     Per-step plan latency of planners on the paper scenario.
 
-Bad input prints one line ``scc-opt: error: <file>: field '<f>': <what>`` and
-exits with code 2, and nothing is written; Ctrl-C exits with 130 and leaves no
-partial output.
+Bad input, including a bad command line, prints one line
+``scc-opt: error: <file>: field '<f>': <what>`` and exits with code 2, and
+nothing is written; Ctrl-C at any moment exits with 130 and leaves no partial
+output.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
 
 from .errors import ConfigError
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
+
+
+class UsageError(Exception):
+    """A bad command line (raised by the parser instead of printing usage)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (exit 2) instead of a usage block."""
+
+    def error(self, message: str):
+        raise UsageError(f"{self.prog}: {message} (see '{self.prog} --help')")
 
 
 def _cmd_run(args) -> int:
@@ -115,7 +128,8 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="scc-opt", description=__doc__.split("\n\n")[0])
+    """The argument parser of ``scc-opt`` (its errors raise :class:`UsageError`)."""
+    p = _Parser(prog="scc-opt", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run an experiment")
     r.add_argument("experiment", help="experiment TOML path or shipped name")
@@ -149,15 +163,56 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(text: str) -> str:
+    """``text`` with control characters (newlines...) escaped: it prints as one line."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _error(message: str) -> int:
+    print(f"scc-opt: error: {_one_line(message)}", file=sys.stderr)
+    return 2
+
+
+def _dispatch(argv: list[str] | None) -> int:
+    """Parse and run one command; numpy's floating-point warnings are silenced."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        try:
+            args = build_parser().parse_args(argv)
+        except UsageError as exc:
+            return _error(str(exc))
+        import numpy as np
+
+        try:
+            with np.errstate(all="ignore"):
+                code = int(args.func(args) or 0)
+        except ConfigError as exc:
+            return _error(str(exc))  # warnings caught so far are dropped: one line only
+    for w in caught:  # a successful command shows its warnings, one line each
+        print(f"scc-opt: warning: {_one_line(str(w.message))}", file=sys.stderr)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run ``scc-opt`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code.
+
+    Exit codes: 0 success, 2 bad input (one line on stderr, nothing written),
+    130 interrupted (Ctrl-C). Called without ``argv`` (as the ``scc-opt``
+    command), it also ignores a second Ctrl-C while it exits.
+    """
+    own_process = argv is None
     try:
-        return int(args.func(args) or 0)
-    except ConfigError as exc:
-        print(f"scc-opt: error: {exc}", file=sys.stderr)
-        return 2
+        try:
+            return _dispatch(argv)
+        finally:
+            if own_process:  # the process is about to exit: no traceback from a late Ctrl-C
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
     except KeyboardInterrupt:
+        if own_process:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("\nscc-opt: interrupted; no results written", file=sys.stderr)
         return 130
 
