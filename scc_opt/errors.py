@@ -3,11 +3,14 @@
 Every error a user can cause with a bad config or a bad argument is a
 :class:`ConfigError`, whose message names the source (file) and the field and
 says what was expected. The CLI prints it on one line and exits with code 2.
+A closed-loop run that meets a non-finite value or an invalid plan stops with
+a :class:`SimulationError` (a :class:`ConfigError`: the model or the planner
+options given were outside what the planner can handle).
 """
 
 from __future__ import annotations
 
-__all__ = ["ConfigError"]
+__all__ = ["ConfigError", "SimulationError"]
 
 
 class ConfigError(ValueError):
@@ -35,8 +38,42 @@ class ConfigError(ValueError):
         prefix = ": ".join(parts)
         super().__init__(f"{prefix}: {message}" if prefix else message)
 
+    def __reduce__(self):  # keep field and source across processes (worker pools)
+        return (type(self), (self.reason, self.field, self.source))
+
     def located(self, source: str) -> ConfigError:
         """Return the same error attributed to ``source`` (if it has none yet)."""
         if self.source:
             return self
         return ConfigError(self.reason, field=self.field, source=source)
+
+
+class SimulationError(ConfigError):
+    """A closed-loop run stopped: a non-finite value or an invalid plan at some step.
+
+    Parameters
+    ----------
+    message : str
+        What was found (e.g. ``"planner returned a non-finite input u = [nan nan]"``).
+    planner : str
+        Name of the planner of the run.
+    step : int
+        Closed-loop step at which the run stopped.
+    seed : int, optional
+        Seed of the run.
+    """
+
+    def __init__(self, message: str, planner: str, step: int, seed: int | None = None):
+        self.planner = planner
+        self.step = step
+        self.seed = seed
+        where = f"planner '{planner}'" + (f", seed {seed}" if seed is not None else "")
+        super().__init__(f"run stopped at step {step} ({where}): {message}")
+        self.reason = message
+
+    def __reduce__(self):
+        return (type(self), (self.reason, self.planner, self.step, self.seed))
+
+    def located(self, source: str) -> ConfigError:
+        """A simulation error is about a run, not a file: returned unchanged."""
+        return self

@@ -24,7 +24,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from .errors import ConfigError
-from .validation import frozen_array
+from .model import NX
+from .validation import MAX_MAGNITUDE, SYMMETRY_RTOL, frozen_array
 
 __all__ = [
     "Belief",
@@ -40,30 +41,71 @@ _LOG_2PI = math.log(2 * math.pi)
 
 @dataclass(frozen=True, eq=False)
 class Belief:
-    """Gaussian belief ``N(mean, cov)`` over the state.
+    """Gaussian belief ``N(mean, cov)`` over the state ``x = [rho, psi, v_rho, omega]``.
 
     Parameters
     ----------
-    mean : array_like, shape (n,)
-    cov : array_like, shape (n, n)
-        Symmetric positive definite.
+    mean : array_like, shape (4,)
+        Finite numbers with ``|x| <= MAX_MAGNITUDE`` (1e50).
+    cov : array_like, shape (4, 4)
+        Finite, entries ``|x| <= MAX_MAGNITUDE``, symmetric to ``SYMMETRY_RTOL``
+        (``|cov - cov'| <= 1e-10 max|cov|`` entrywise; within that tolerance it is
+        symmetrised as ``0.5 (cov + cov')``) and positive definite (it must have a
+        Cholesky factor).
+
+    Raises
+    ------
+    ConfigError
+        With field ``belief``, saying which of these checks failed.
+
+    Notes
+    -----
+    A belief is built at every closed-loop step, so the checks are cheap: no
+    eigendecomposition, one Cholesky factorisation of a 4x4 matrix.
     """
 
     mean: np.ndarray
     cov: np.ndarray
 
     def __post_init__(self):
-        mean = np.asarray(self.mean, dtype=float)
-        cov = np.asarray(self.cov, dtype=float)
-        if mean.ndim != 1 or cov.shape != (mean.size, mean.size):
+        mean = np.asarray(self.mean)
+        cov = np.asarray(self.cov)
+        if mean.dtype.kind not in "iuf" or cov.dtype.kind not in "iuf":
             raise ConfigError(
-                f"expected mean (n,) and cov (n, n), got {mean.shape} and {cov.shape}",
+                f"expected arrays of numbers, got dtypes {mean.dtype} and {cov.dtype}",
                 field="belief",
             )
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        if mean.shape != (NX,) or cov.shape != (NX, NX):
+            raise ConfigError(
+                f"expected mean ({NX},) and cov ({NX}, {NX}), got {mean.shape} and {cov.shape}",
+                field="belief",
+            )
+        mean = mean.astype(float, copy=False)
+        cov = cov.astype(float, copy=False)
+        m_abs, c_abs = np.abs(mean).max(), np.abs(cov).max()
+        if not (math.isfinite(m_abs) and math.isfinite(c_abs)):
             raise ConfigError("expected finite mean and covariance", field="belief")
+        if m_abs > MAX_MAGNITUDE or c_abs > MAX_MAGNITUDE:
+            raise ConfigError(
+                f"expected mean and covariance entries with |x| <= {MAX_MAGNITUDE:g}, got"
+                f" {max(m_abs, c_abs):.3g}",
+                field="belief",
+            )
+        if not np.all(np.abs(cov - cov.T) <= SYMMETRY_RTOL * c_abs):
+            raise ConfigError(
+                f"expected a symmetric covariance (|cov - cov'| <= {SYMMETRY_RTOL:g} max|cov|"
+                f" entrywise), got an asymmetry of {np.abs(cov - cov.T).max():.3g}",
+                field="belief",
+            )
+        cov = 0.5 * (cov + cov.T)
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ConfigError(
+                "expected a positive-definite covariance (no Cholesky factor)", field="belief"
+            ) from None
         object.__setattr__(self, "mean", frozen_array(mean))
-        object.__setattr__(self, "cov", frozen_array(0.5 * (cov + cov.T)))
+        object.__setattr__(self, "cov", frozen_array(cov))
 
 
 def predict(

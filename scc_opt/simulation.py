@@ -18,15 +18,17 @@ run is reproducible bit for bit.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, SimulationError
 from .inference import Belief, predict, update
 from .model import Scenario
 from .planning.base import Planner
+from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
 __all__ = ["Run", "simulate", "noise_streams"]
 
@@ -93,16 +95,51 @@ def noise_streams(seed: int) -> tuple[np.random.Generator, ...]:
 
 
 def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None = None) -> Run:
-    """Run the closed loop for ``steps`` (default ``scenario.steps``) from ``seed``."""
+    """Run the closed loop for ``steps`` (default ``scenario.steps``) from ``seed``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    planner : Planner
+        Built for ``scenario``.
+    seed : int
+        In ``0 .. MAX_SEED`` (2**63 - 1).
+    steps : int, optional
+        In ``1 .. MAX_STEPS`` (10**6).
+
+    Returns
+    -------
+    Run
+
+    Raises
+    ------
+    ConfigError
+        Invalid ``steps`` or ``seed``.
+    SimulationError
+        At the first step where the planner returns a non-finite ``u`` or a ``k``
+        outside ``1..K``, or the state, the belief or a cost is not finite
+        (the message names the step, the planner and the seed). Numpy's
+        floating-point warnings are silenced during the run: these checks
+        replace them.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"expected a Scenario, got {short_repr(scenario)}", field="scenario")
     if steps is None:
         steps = scenario.steps
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-        raise ConfigError(f"expected an integer >= 1, got {steps!r}", field="steps")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ConfigError(f"expected an integer >= 0, got {seed!r}", field="seed")
-    T = int(steps)
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer):
+        raise ConfigError(f"expected an integer >= 1, got {short_repr(steps)}", field="steps")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ConfigError(f"expected an integer >= 0, got {short_repr(seed)}", field="seed")
+    T = as_int("steps", steps, minimum=1, maximum=MAX_STEPS)
+    seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED)
+    with np.errstate(all="ignore"):
+        return _simulate(scenario, planner, seed, T)
+
+
+def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     dyn, sens = scenario.dynamics, scenario.sensing
     A, B, C, Q = dyn.A, dyn.B, dyn.C, dyn.Q
+    K = sens.K
     g_proc, g_meas, g_plan = noise_streams(int(seed))
     w = g_proc.standard_normal((T, 4)) @ np.linalg.cholesky(Q).T  # w_t ~ N(0, Q)
     e = g_meas.standard_normal((T, 2))
@@ -119,20 +156,36 @@ def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None 
     nodes = np.zeros(T, dtype=int)
     statuses = np.empty(T, dtype=object)
 
+    def stop(t: int, what: str):
+        return SimulationError(what, planner=planner.name, step=t, seed=seed)
+
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
-        belief = Belief(means[t], covs[t])
+        try:
+            belief = Belief(means[t], covs[t])
+        except ConfigError as exc:
+            raise stop(t, f"invalid belief: {exc.reason}") from None
         t0 = time.perf_counter()
         plan = planner.plan(belief, t)
         t_plan[t] = time.perf_counter() - t0
         u, k = plan.u, plan.k_next
-        sens.check_k(k, f"k_next (planner {planner.name}, step {t})")
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
+            raise stop(t, f"the planner's input u is not finite ({short_repr(u.tolist())})")
+        if not (isinstance(k, int | np.integer) and 1 <= k <= K):
+            raise stop(t, f"planner returned k = {short_repr(k)}, expected an integer in 1..{K}")
         x[t + 1] = A @ x[t] + B @ u + w[t]
         jc[t] = scenario.control_cost(x[t + 1], u, t + 1)
         js[t] = float(scenario.sensing_cost(k))
         ys[t] = C @ x[t + 1] + sens.R_chol_diag(k) * e[t]
         m_pred, W_pred = predict(means[t], covs[t], A, B, u, Q)
-        means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, sens.R(k), ys[t])
+        try:
+            means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, sens.R(k), ys[t])
+        except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
+            raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
+        # one finiteness test per step: a sum is finite only if every term is
+        total = u.sum() + x[t + 1].sum() + means[t + 1].sum() + covs[t + 1].sum()
+        if not math.isfinite(total + jc[t] + js[t] + vfe[t]):
+            raise stop(t, _non_finite(u, x[t + 1], means[t + 1], covs[t + 1], jc[t], vfe[t]))
         us[t], ks[t] = u, k
         t_solve[t], gaps[t], nodes[t] = plan.solve_time_s, plan.gap, plan.nodes
         statuses[t] = plan.status
@@ -154,3 +207,18 @@ def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None 
         gaps=gaps,
         nodes=nodes,
     )
+
+
+def _non_finite(u, x, m, W, jc, vfe) -> str:
+    """Which value of a step is not finite (only called once a run has failed)."""
+    for name, v in (
+        ("the planner's input u", u),
+        ("the state", x),
+        ("the belief mean", m),
+        ("the belief covariance", W),
+        ("the control cost", jc),
+        ("the free energy", vfe),
+    ):
+        if not np.all(np.isfinite(v)):
+            return f"{name} is not finite ({short_repr(np.asarray(v).tolist(), 80)})"
+    return "a value overflowed (the sum of the state, input, covariance and costs)"

@@ -87,3 +87,38 @@ def test_update_keeps_covariance_spd_and_lowers_uncertainty(seed, k, scale):
     # conditioning never increases uncertainty: W <= W- in the Loewner order
     assert np.linalg.eigvalsh(Wp - W).min() > -1e-9 * scale
     assert np.isfinite(F)
+
+
+@pytest.mark.parametrize(
+    "mean, cov, pattern",
+    [
+        (np.zeros(3), np.eye(3), r"mean \(4,\) and cov \(4, 4\)"),
+        (np.zeros(5), np.eye(5), r"mean \(4,\)"),
+        (np.zeros((4, 1)), np.eye(4), r"mean \(4,\)"),
+        (np.zeros(4), np.eye(4)[:, :3], r"cov \(4, 4\)"),
+        (np.zeros(4), np.diag([1.0, 1.0, np.inf, 1.0]), "finite"),
+        (np.full(4, 1e308), np.eye(4), r"\|x\| <= 1e\+50"),
+        (np.zeros(4), 1e300 * np.eye(4), r"\|x\| <= 1e\+50"),
+        (np.zeros(4), -np.eye(4), "positive-definite"),
+        (np.zeros(4), np.zeros((4, 4)), "positive-definite"),
+        (np.zeros(4), np.diag([1.0, 1.0, 1.0, -1e-9]), "positive-definite"),
+        (np.zeros(4), np.eye(4) + np.triu(np.full((4, 4), 0.1), 1), "symmetric"),
+        (np.zeros(4, dtype=bool), np.eye(4), "numbers"),
+        (np.array(["0"] * 4), np.eye(4), "numbers"),
+    ],
+)
+def test_belief_is_validated(mean, cov, pattern):
+    with pytest.raises(ConfigError, match=f"field 'belief'.*{pattern}"):
+        Belief(mean, cov)
+
+
+def test_belief_symmetrises_within_tolerance_exactly_as_before():
+    rng = np.random.default_rng(4)
+    cov = random_spd(rng, 4)
+    bumped = cov.copy()
+    bumped[1, 2] += 1e-12 * np.abs(cov).max()  # inside SYMMETRY_RTOL = 1e-10
+    b = Belief(rng.standard_normal(4), bumped)
+    np.testing.assert_array_equal(b.cov, 0.5 * (bumped + bumped.T))
+    assert not b.cov.flags.writeable and not b.mean.flags.writeable
+    tiny = 1e-30 * cov  # scale does not matter: the tolerance is relative
+    np.testing.assert_array_equal(Belief(np.zeros(4), tiny).cov, tiny)

@@ -66,3 +66,98 @@ def test_bad_steps_and_seed(paper):
         simulate(paper, p, seed=0, steps=0)
     with pytest.raises(ConfigError, match="field 'seed'"):
         simulate(paper, p, seed=-1, steps=3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"steps": 10**12}, "steps"),
+        ({"steps": True}, "steps"),
+        ({"steps": 2.0}, "steps"),
+        ({"seed": 2**63}, "seed"),
+        ({"seed": True}, "seed"),
+    ],
+)
+def test_sizes_are_capped(paper, kwargs, field):
+    p = load_planner("aif-one-step", paper)
+    args = {"seed": 0, "steps": 3, **kwargs}
+    with pytest.raises(ConfigError, match=f"field '{field}'"):
+        simulate(paper, p, **args)
+
+
+def _sabotaged(paper, step, u=None, k=None):
+    """aif-one-step, whose plan at ``step`` is replaced by ``u`` and/or ``k``."""
+    import dataclasses
+
+    planner = load_planner("aif-one-step", paper)
+    orig = planner.plan
+
+    def plan(belief, t):
+        p = orig(belief, t)
+        if t != step:
+            return p
+        return dataclasses.replace(
+            p, u=p.u if u is None else np.asarray(u), k_next=p.k_next if k is None else k
+        )
+
+    planner.plan = plan
+    return planner
+
+
+@pytest.mark.parametrize(
+    "u, k, pattern",
+    [
+        ([np.nan, 0.0], None, "input u is not finite"),
+        ([0.0, np.inf], None, "input u is not finite"),
+        ([1e200, 0.0], None, "not finite"),  # the state overflows at the next step
+        (None, 0, r"k = 0, expected an integer in 1\.\.64"),
+        (None, 65, r"k = 65"),
+        (None, -9223372036854775808, "expected an integer in 1..64"),
+    ],
+)
+def test_a_non_finite_value_stops_the_run_naming_step_and_planner(paper, u, k, pattern):
+    from scc_opt.errors import SimulationError
+
+    planner = _sabotaged(paper, step=4, u=u, k=k)
+    with pytest.raises(SimulationError, match=pattern) as exc:
+        simulate(paper, planner, seed=2, steps=10)
+    e = exc.value
+    assert isinstance(e, ConfigError)
+    assert (e.step, e.planner, e.seed) in {(4, "aif-one-step", 2), (5, "aif-one-step", 2)}
+    assert f"step {e.step} (planner 'aif-one-step', seed 2)" in str(e)
+
+
+def test_simulation_error_survives_a_worker_process():
+    import pickle
+
+    from scc_opt.errors import SimulationError
+
+    e = pickle.loads(pickle.dumps(SimulationError("u is nan", planner="p", step=3, seed=1)))
+    assert (e.reason, e.planner, e.step, e.seed) == ("u is nan", "p", 3, 1)
+    assert str(e) == "run stopped at step 3 (planner 'p', seed 1): u is nan"
+    c = pickle.loads(pickle.dumps(ConfigError("bad", field="f", source="s.toml")))
+    assert (c.reason, c.field, c.source, str(c)) == ("bad", "f", "s.toml", "s.toml: field 'f': bad")
+
+
+def test_cli_writes_nothing_when_a_run_stops(tmp_path, capsys, monkeypatch):
+    from scc_opt import cli
+    from scc_opt.planning import closed_form
+
+    orig = closed_form.GreedyPlanner.plan
+
+    def plan(self, belief, step):
+        import dataclasses
+
+        p = orig(self, belief, step)
+        return dataclasses.replace(p, u=np.array([np.nan, 0.0])) if step == 2 else p
+
+    monkeypatch.setattr(closed_form.GreedyPlanner, "plan", plan)
+    exp = tmp_path / "e.toml"
+    exp.write_text('planners = ["greedy"]\nseeds = 1\nsteps = 5\n')
+    out = tmp_path / "p" / "out"
+    capsys.readouterr()
+    assert cli.main(["run", str(exp), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("scc-opt: error: run stopped at step 2 (planner 'greedy'")
+    assert "not finite" in err[-1] and len(err) == 2  # the start line, then the error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.toml"]
