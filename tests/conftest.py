@@ -23,3 +23,18 @@ def random_belief(rng: np.random.Generator, scenario: Scenario, step: int):
 
     m = scenario.desired(step) + rng.normal(0, [3.0, 0.1, 1.0, 0.05])
     return Belief(m, random_spd(rng, 4, scale=rng.uniform(1e-3, 1.0)))
+
+
+# -- hypothesis profiles ---------------------------------------------------------------------
+# "ci" (default): derandomized, so that every run draws the same examples; "dev": a longer,
+# randomized search, selected with HYPOTHESIS_PROFILE=dev (see README, "Tests").
+import os  # noqa: E402
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_SLOW_OK = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture, HealthCheck.data_too_large]
+settings.register_profile(
+    "ci", derandomize=True, database=None, deadline=None, suppress_health_check=_SLOW_OK
+)
+settings.register_profile("dev", deadline=None, suppress_health_check=_SLOW_OK)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
