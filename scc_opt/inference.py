@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from .errors import ConfigError
 from .model import NX
@@ -122,24 +121,58 @@ def update(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     r"""Measurement update in Joseph form, with the free energy of the result.
 
+    .. math::
+
+        S = C W^- C^\top + R, \quad K = W^- C^\top S^{-1}, \quad
+        m = m^- + K (y - C m^-), \quad
+        W = (I - K C) W^- (I - K C)^\top + K R K^\top.
+
+    A 2x2 innovation covariance (the model's ``y = [range, angle]``) is inverted in closed
+    form in plain numpy; larger ones by Cholesky.
+
+    Parameters
+    ----------
+    m_pred : ndarray, shape (n,)
+    W_pred : ndarray, shape (n, n)
+    C : ndarray, shape (d, n)
+    R : ndarray, shape (d, d)
+    y : ndarray, shape (d,)
+
     Returns
     -------
     m : ndarray, shape (n,)
     W : ndarray, shape (n, n)
     F : float
         Variational free energy of the posterior, equal to the negative log
-        evidence :math:`-\log \mathcal N(y; C m^-, C W^- C^\top + R)`.
+        evidence :math:`-\log \mathcal N(y; C m^-, S)`.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If ``S`` is not positive definite.
     """
-    S = C @ W_pred @ C.T + R  # innovation covariance
-    cS = cho_factor(S, lower=True)
+    WC = W_pred @ C.T  # W- C'
+    S = C @ WC + R  # innovation covariance
+    if S.shape == (2, 2):
+        s11, s22 = S[0, 0], S[1, 1]
+        s12 = 0.5 * (S[0, 1] + S[1, 0])
+        det = s11 * s22 - s12 * s12
+        if not (s11 > 0 and det > 0):
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        Si = np.array([[s22, -s12], [-s12, s11]]) / det
+        logdet_S = math.log(det)
+    else:
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        Si = Li.T @ Li
+        logdet_S = 2.0 * float(np.sum(np.log(np.diag(L))))
     r = y - C @ m_pred
-    K = cho_solve(cS, C @ W_pred).T  # K = W- C' S^-1
+    K = WC @ Si  # K = W- C' S^-1
     m = m_pred + K @ r
     IKC = np.eye(m.size) - K @ C
     W = IKC @ W_pred @ IKC.T + K @ R @ K.T  # Joseph form
     W = 0.5 * (W + W.T)
-    logdet_S = 2.0 * np.sum(np.log(np.diag(cS[0])))
-    F = 0.5 * (r @ cho_solve(cS, r) + logdet_S + y.size * _LOG_2PI)
+    F = 0.5 * (r @ Si @ r + logdet_S + y.size * _LOG_2PI)
     return m, W, float(F)
 
 

@@ -159,6 +159,12 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     def stop(t: int, what: str):
         return SimulationError(what, planner=planner.name, step=t, seed=seed)
 
+    # built once (design.md, "Simulation"): desired states, cost weights, and per-k
+    # sensing cost, R(k) and its standard deviations for the k values a run uses
+    x_des = scenario.desired(np.arange(T + 1))
+    Qg, Rg = np.asarray(scenario.goal.Q_goal), np.asarray(scenario.goal.R_goal)
+    per_k: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
         try:
@@ -173,13 +179,18 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             raise stop(t, f"the planner's input u is not finite ({short_repr(u.tolist())})")
         if not (isinstance(k, int | np.integer) and 1 <= k <= K):
             raise stop(t, f"planner returned k = {short_repr(k)}, expected an integer in 1..{K}")
+        k = int(k)
+        if k not in per_k:
+            per_k[k] = (float(scenario.sensing_cost(k)), sens.R(k), sens.R_chol_diag(k))
+        js_k, R_k, r_std = per_k[k]
         x[t + 1] = A @ x[t] + B @ u + w[t]
-        jc[t] = scenario.control_cost(x[t + 1], u, t + 1)
-        js[t] = float(scenario.sensing_cost(k))
-        ys[t] = C @ x[t + 1] + sens.R_chol_diag(k) * e[t]
+        err = x[t + 1] - x_des[t + 1]
+        jc[t] = float(err @ Qg @ err + u @ Rg @ u)  # J_c(x_{t+1}, u_t)
+        js[t] = js_k
+        ys[t] = C @ x[t + 1] + r_std * e[t]
         m_pred, W_pred = predict(means[t], covs[t], A, B, u, Q)
         try:
-            means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, sens.R(k), ys[t])
+            means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, R_k, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
         # one finiteness test per step: a sum is finite only if every term is
