@@ -24,10 +24,10 @@ import numpy as np
 
 from .inference import Belief
 from .model import Scenario
+from .planning.config import load_planner_spec
 from .planning.control.backends import BACKENDS
 from .planning.control.condensed import kkt_residual, polish
 from .planning.control.loop import ControlLoop
-from .planning.config import load_planner_spec
 from .simulation import simulate
 
 __all__ = ["compare_backends", "PEERS"]
@@ -94,8 +94,14 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
             status[name][res.status] = status[name].get(res.status, 0) + 1
         for p in peers:
             t0 = time.perf_counter()
-            x = qp_solve(data.H, data.f, data.A if data.b.size else None,
-                         data.b if data.b.size else None, solver=p, **PEERS[p])
+            x = qp_solve(
+                data.H,
+                data.f,
+                data.A if data.b.size else None,
+                data.b if data.b.size else None,
+                solver=p,
+                **PEERS[p],
+            )
             times[p].append(time.perf_counter() - t0)
             ok = x is not None and np.all(np.isfinite(x))
             u0[p].append(np.asarray(x)[:2] if ok else None)

@@ -2,50 +2,78 @@
 
 Commands
 --------
-``scc-opt run EXPERIMENT [--out DIR] [--seeds N] [--steps S] [--workers W]``
+``scc-opt run EXPERIMENT [--out DIR] [--force] [--seeds N] [--steps S] [--workers W]``
     Run an experiment TOML (a path or a name in ``experiments/``) and write
     ``summary.json``, ``runs.csv``, ``report.md`` and figures into ``DIR``
-    (default ``results/<experiment>``).
+    (default ``results/<experiment>``), with the marker file
+    ``.scc-opt-results.json`` listing them. An existing ``DIR`` is written
+    into only if it is empty or carries that marker, and then only the files
+    the marker lists are replaced; ``--force`` also writes into a non-empty
+    folder without it (overwriting only files with the tool's output names). A
+    symlink as ``DIR`` is refused.
 ``scc-opt list``
     The shipped planners and experiments.
 ``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
     Per-step plan latency of planners on the paper scenario.
 
-Bad input prints one line ``scc-opt: error: <file>: field '<f>': <what>`` and
-exits with code 2; Ctrl-C exits with 130 and leaves no partial output.
+Bad input, including a bad command line, prints one line
+``scc-opt: error: <file>: field '<f>': <what>`` and exits with code 2, and
+nothing is written; Ctrl-C at any moment exits with 130 and leaves no partial
+output.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
 
 from .errors import ConfigError
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
+
+
+class UsageError(Exception):
+    """A bad command line (raised by the parser instead of printing usage)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (exit 2) instead of a usage block."""
+
+    def error(self, message: str):
+        raise UsageError(f"{self.prog}: {message} (see '{self.prog} --help')")
 
 
 def _cmd_run(args) -> int:
     from .experiments import load_experiment, progress_printer, run_experiment, summarize
     from .report import check_output_dir, write_outputs
+    from .validation import MAX_SEEDS, MAX_STEPS, MAX_WORKERS, as_int, as_path
 
+    for opt, value, limit in (
+        ("--seeds", args.seeds, MAX_SEEDS),
+        ("--steps", args.steps, MAX_STEPS),
+    ):
+        if value is not None:
+            as_int(opt, value, minimum=1, maximum=limit)
+    workers = as_int("--workers", args.workers, minimum=1, maximum=MAX_WORKERS)
+    if args.out is not None:
+        as_path("--out", args.out)
+        check_output_dir(args.out, force=args.force)  # before the (slow) loading
     exp = load_experiment(args.experiment, seeds=args.seeds, steps=args.steps)
-    if args.workers < 1:
-        raise ConfigError(f"expected an integer >= 1, got {args.workers}", field="--workers")
-    out = check_output_dir(args.out if args.out else Path("results") / exp.name)
+    out = check_output_dir(args.out if args.out else Path("results") / exp.name, force=args.force)
     n_runs = len(exp.rows) * len(exp.seeds)
     print(
         f"scc-opt: {exp.name}: {len(exp.rows)} rows x {len(exp.seeds)} seeds = {n_runs} runs"
-        f" of {exp.steps} steps, {args.workers} worker(s)",
+        f" of {exp.steps} steps, {workers} worker(s)",
         file=sys.stderr,
     )
     t0 = time.perf_counter()
-    results = run_experiment(exp, workers=args.workers, progress=progress_printer())
+    results = run_experiment(exp, workers=workers, progress=progress_printer())
     summary = summarize(exp, results)
     try:
-        write_outputs(out, exp, summary, results, figures=not args.no_figures)
+        write_outputs(out, exp, summary, results, figures=not args.no_figures, force=args.force)
     except OSError as exc:
         raise ConfigError(f"cannot write {out}: {exc.strerror or exc}", field="--out") from None
     print(f"scc-opt: wrote {out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -70,9 +98,9 @@ def _print_table(summary: dict) -> None:
 
 
 def _cmd_list(args) -> int:
-    from .model import read_toml
     from .planning.base import planner_types
     from .planning.config import config_dirs
+    from .tomlio import read_toml
 
     for kind in ("planners", "experiments"):
         print(f"{kind}:")
@@ -100,11 +128,25 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="scc-opt", description=__doc__.split("\n\n")[0])
+    """The argument parser of ``scc-opt`` (its errors raise :class:`UsageError`)."""
+    p = _Parser(prog="scc-opt", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run an experiment")
     r.add_argument("experiment", help="experiment TOML path or shipped name")
-    r.add_argument("--out", help="output folder (default results/<experiment>)")
+    r.add_argument(
+        "--out",
+        help="output folder (default results/<experiment>); an existing folder is written"
+        " into only if it is empty or a results folder of this tool (it carries"
+        " .scc-opt-results.json), and then only the files listed there are replaced;"
+        " a symlink is refused",
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="also write into a non-empty --out folder that is not a results folder of this"
+        " tool, overwriting only files with the tool's output names (summary.json, runs.csv,"
+        " report.md, the figures, the marker); nothing else is touched",
+    )
     r.add_argument("--seeds", type=int, help="number of seeds (overrides the file)")
     r.add_argument("--steps", type=int, help="steps per run (overrides the file)")
     r.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
@@ -121,15 +163,56 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(text: str) -> str:
+    """``text`` with control characters (newlines...) escaped: it prints as one line."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _error(message: str) -> int:
+    print(f"scc-opt: error: {_one_line(message)}", file=sys.stderr)
+    return 2
+
+
+def _dispatch(argv: list[str] | None) -> int:
+    """Parse and run one command; numpy's floating-point warnings are silenced."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        try:
+            args = build_parser().parse_args(argv)
+        except UsageError as exc:
+            return _error(str(exc))
+        import numpy as np
+
+        try:
+            with np.errstate(all="ignore"):
+                code = int(args.func(args) or 0)
+        except ConfigError as exc:
+            return _error(str(exc))  # warnings caught so far are dropped: one line only
+    for w in caught:  # a successful command shows its warnings, one line each
+        print(f"scc-opt: warning: {_one_line(str(w.message))}", file=sys.stderr)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run ``scc-opt`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code.
+
+    Exit codes: 0 success, 2 bad input (one line on stderr, nothing written),
+    130 interrupted (Ctrl-C). Called without ``argv`` (as the ``scc-opt``
+    command), it also ignores a second Ctrl-C while it exits.
+    """
+    own_process = argv is None
     try:
-        return int(args.func(args) or 0)
-    except ConfigError as exc:
-        print(f"scc-opt: error: {exc}", file=sys.stderr)
-        return 2
+        try:
+            return _dispatch(argv)
+        finally:
+            if own_process:  # the process is about to exit: no traceback from a late Ctrl-C
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
     except KeyboardInterrupt:
+        if own_process:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("\nscc-opt: interrupted; no results written", file=sys.stderr)
         return 130
 

@@ -21,10 +21,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from .errors import ConfigError
-from .validation import frozen_array
+from .model import NX
+from .validation import MAX_MAGNITUDE, SYMMETRY_RTOL, frozen_array
 
 __all__ = [
     "Belief",
@@ -40,30 +40,71 @@ _LOG_2PI = math.log(2 * math.pi)
 
 @dataclass(frozen=True, eq=False)
 class Belief:
-    """Gaussian belief ``N(mean, cov)`` over the state.
+    """Gaussian belief ``N(mean, cov)`` over the state ``x = [rho, psi, v_rho, omega]``.
 
     Parameters
     ----------
-    mean : array_like, shape (n,)
-    cov : array_like, shape (n, n)
-        Symmetric positive definite.
+    mean : array_like, shape (4,)
+        Finite numbers with ``|x| <= MAX_MAGNITUDE`` (1e50).
+    cov : array_like, shape (4, 4)
+        Finite, entries ``|x| <= MAX_MAGNITUDE``, symmetric to ``SYMMETRY_RTOL``
+        (``|cov - cov'| <= 1e-10 max|cov|`` entrywise; within that tolerance it is
+        symmetrised as ``0.5 (cov + cov')``) and positive definite (it must have a
+        Cholesky factor).
+
+    Raises
+    ------
+    ConfigError
+        With field ``belief``, saying which of these checks failed.
+
+    Notes
+    -----
+    A belief is built at every closed-loop step, so the checks are cheap: no
+    eigendecomposition, one Cholesky factorisation of a 4x4 matrix.
     """
 
     mean: np.ndarray
     cov: np.ndarray
 
     def __post_init__(self):
-        mean = np.asarray(self.mean, dtype=float)
-        cov = np.asarray(self.cov, dtype=float)
-        if mean.ndim != 1 or cov.shape != (mean.size, mean.size):
+        mean = np.asarray(self.mean)
+        cov = np.asarray(self.cov)
+        if mean.dtype.kind not in "iuf" or cov.dtype.kind not in "iuf":
             raise ConfigError(
-                f"expected mean (n,) and cov (n, n), got {mean.shape} and {cov.shape}",
+                f"expected arrays of numbers, got dtypes {mean.dtype} and {cov.dtype}",
                 field="belief",
             )
-        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        if mean.shape != (NX,) or cov.shape != (NX, NX):
+            raise ConfigError(
+                f"expected mean ({NX},) and cov ({NX}, {NX}), got {mean.shape} and {cov.shape}",
+                field="belief",
+            )
+        mean = mean.astype(float, copy=False)
+        cov = cov.astype(float, copy=False)
+        m_abs, c_abs = np.abs(mean).max(), np.abs(cov).max()
+        if not (math.isfinite(m_abs) and math.isfinite(c_abs)):
             raise ConfigError("expected finite mean and covariance", field="belief")
+        if m_abs > MAX_MAGNITUDE or c_abs > MAX_MAGNITUDE:
+            raise ConfigError(
+                f"expected mean and covariance entries with |x| <= {MAX_MAGNITUDE:g}, got"
+                f" {max(m_abs, c_abs):.3g}",
+                field="belief",
+            )
+        if not np.all(np.abs(cov - cov.T) <= SYMMETRY_RTOL * c_abs):
+            raise ConfigError(
+                f"expected a symmetric covariance (|cov - cov'| <= {SYMMETRY_RTOL:g} max|cov|"
+                f" entrywise), got an asymmetry of {np.abs(cov - cov.T).max():.3g}",
+                field="belief",
+            )
+        cov = 0.5 * (cov + cov.T)
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ConfigError(
+                "expected a positive-definite covariance (no Cholesky factor)", field="belief"
+            ) from None
         object.__setattr__(self, "mean", frozen_array(mean))
-        object.__setattr__(self, "cov", frozen_array(0.5 * (cov + cov.T)))
+        object.__setattr__(self, "cov", frozen_array(cov))
 
 
 def predict(
@@ -80,24 +121,58 @@ def update(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     r"""Measurement update in Joseph form, with the free energy of the result.
 
+    .. math::
+
+        S = C W^- C^\top + R, \quad K = W^- C^\top S^{-1}, \quad
+        m = m^- + K (y - C m^-), \quad
+        W = (I - K C) W^- (I - K C)^\top + K R K^\top.
+
+    A 2x2 innovation covariance (the model's ``y = [range, angle]``) is inverted in closed
+    form in plain numpy; larger ones by Cholesky.
+
+    Parameters
+    ----------
+    m_pred : ndarray, shape (n,)
+    W_pred : ndarray, shape (n, n)
+    C : ndarray, shape (d, n)
+    R : ndarray, shape (d, d)
+    y : ndarray, shape (d,)
+
     Returns
     -------
     m : ndarray, shape (n,)
     W : ndarray, shape (n, n)
     F : float
         Variational free energy of the posterior, equal to the negative log
-        evidence :math:`-\log \mathcal N(y; C m^-, C W^- C^\top + R)`.
+        evidence :math:`-\log \mathcal N(y; C m^-, S)`.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If ``S`` is not positive definite.
     """
-    S = C @ W_pred @ C.T + R  # innovation covariance
-    cS = cho_factor(S, lower=True)
+    WC = W_pred @ C.T  # W- C'
+    S = C @ WC + R  # innovation covariance
+    if S.shape == (2, 2):
+        s11, s22 = S[0, 0], S[1, 1]
+        s12 = 0.5 * (S[0, 1] + S[1, 0])
+        det = s11 * s22 - s12 * s12
+        if not (s11 > 0 and det > 0):
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+        Si = np.array([[s22, -s12], [-s12, s11]]) / det
+        logdet_S = math.log(det)
+    else:
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        Si = Li.T @ Li
+        logdet_S = 2.0 * float(np.sum(np.log(np.diag(L))))
     r = y - C @ m_pred
-    K = cho_solve(cS, C @ W_pred).T  # K = W- C' S^-1
+    K = WC @ Si  # K = W- C' S^-1
     m = m_pred + K @ r
     IKC = np.eye(m.size) - K @ C
     W = IKC @ W_pred @ IKC.T + K @ R @ K.T  # Joseph form
     W = 0.5 * (W + W.T)
-    logdet_S = 2.0 * np.sum(np.log(np.diag(cS[0])))
-    F = 0.5 * (r @ cho_solve(cS, r) + logdet_S + y.size * _LOG_2PI)
+    F = 0.5 * (r @ Si @ r + logdet_S + y.size * _LOG_2PI)
     return m, W, float(F)
 
 

@@ -25,14 +25,12 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ...model import NX
-from ...validation import as_choice, as_int, as_pd_matrix, as_positive
+from ...validation import MAX_HORIZON, as_choice, as_int, as_pd_matrix, as_positive
 from .constraints import CONSTRAINT_BUILDERS, ConstraintSet, build_constraints
 
 __all__ = ["ControlOptions", "OBJECTIVES", "MAX_HORIZON"]
 
 OBJECTIVES = ("efe", "certainty_equivalent")
-#: Largest planning horizon accepted (the QP has 6 N variables).
-MAX_HORIZON = 500
 
 
 def _opt_positive(name, v, allow_zero=False):
