@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import platform
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,9 @@ from .planning.base import Planner
 from .planning.config import PlannerSpec, config_dirs, load_planner_spec
 from .simulation import simulate
 
-__all__ = ["bench_planner", "run_bench", "shipped_planner_names"]
+__all__ = ["bench_planner", "run_bench", "run_compare", "shipped_planner_names"]
+
+COMPARE_PLANNERS = ["efe-n10", "ce-n10", "efe-n10-limited", "ce-n10-limited"]
 
 
 def shipped_planner_names() -> list[str]:
@@ -64,8 +67,13 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
     planner = _Recorder(spec.build(scenario))
     plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
     rep_t = []
+    loop_us = []
     for seed in range(repeat):
+        t0 = time.perf_counter()
         run = simulate(scenario, planner, seed=seed, steps=steps)
+        wall = time.perf_counter() - t0
+        # closed-loop cost outside plan(): Kalman, costs, checks, bookkeeping
+        loop_us.append(1e6 * (wall - run.plan_times.sum()) / steps)
         # the first step of a run includes the solver's setup: leave it out
         plan_t.append(run.plan_times[1:])
         solve_t.append(run.solve_times[1:])
@@ -94,6 +102,7 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
         ),
         "overhead_ms": {"median": med(over_ms), "p95": float(np.percentile(over_ms, 95))},
         "plan_over_solve": med(plan_ms) / med(solve_ms) if med(solve_ms) > 0 else None,
+        "loop_overhead_us": med(np.array(loop_us)),
     }
     nd = np.concatenate(nodes)
     if nd.any():
@@ -139,7 +148,7 @@ def run_bench(
     rows = []
     print(
         f"{'planner':<28} {'plan med':>9} {'p95':>8} {'solve med':>9} {'update':>8}"
-        f" {'overhead':>8} {'plan/solve':>10} {'clarabel*':>9}  [ms]",
+        f" {'overhead':>8} {'plan/solve':>10} {'clarabel*':>9} {'loop us':>8}  [ms]",
         file=stream,
     )
     for spec in specs:
@@ -154,7 +163,8 @@ def run_bench(
         print(
             f"{r['planner']:<28} {r['plan_ms']['median']:>9.4f} {r['plan_ms']['p95']:>8.4f}"
             f" {r['solve_ms']['median']:>9.4f} {r['update_ms']['median']:>8.4f}"
-            f" {r['overhead_ms']['median']:>8.4f} {ratio:>10} {rep:>9}{extra}",
+            f" {r['overhead_ms']['median']:>8.4f} {ratio:>10} {rep:>9}"
+            f" {r['loop_overhead_us']:>8.1f}{extra}",
             file=stream,
         )
     print(
@@ -169,6 +179,42 @@ def run_bench(
         "rows": rows,
     }
     path = Path(out) if out else Path("results") / "bench.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    tmp.replace(path)
+    print(f"wrote {path}", file=stream)
+    return 0
+
+
+def run_compare(
+    planners: list[str] | None = None, steps: int = 200, out: str | None = None, stream=sys.stdout
+) -> int:
+    """``bench --compare``: see :mod:`scc_opt.bench_compare`; prints a table, writes JSON."""
+    from .bench_compare import compare_backends
+
+    if steps < 2:
+        raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
+    scenario = Scenario.paper()
+    doc = {"scenario": scenario.name, "steps": steps, "planners": {}}
+    for name in planners or COMPARE_PLANNERS:
+        spec = load_planner_spec(name)
+        if spec.type != "efe":
+            raise ConfigError(f"expected a planner of type 'efe', got {spec.type!r}", name)
+        rows, notes = compare_backends(name, scenario, steps=steps)
+        doc["planners"][name] = {"rows": rows, "notes": notes}
+        print(
+            f"{name}: median per plan [ms], ratio to clarabel (paired), max |u0 - ref|", file=stream
+        )
+        for r in rows:
+            print(
+                f"  {r['contender']:<18} {r['median_ms']:>8.4f} {r['p95_ms']:>8.4f}"
+                f" {r['ratio_to_clarabel']:>7.3f} {r['max_u0_err']:>9.1e}  {r['statuses']}",
+                file=stream,
+            )
+        for n in notes:
+            print(f"  note: {n}", file=stream)
+    path = Path(out) if out else Path("results") / "bench-compare.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")

@@ -6,7 +6,7 @@ of the machine's speed hits every contender alike):
 
 * ours: every backend of :data:`~scc_opt.planning.control.backends.BACKENDS`, timed around
   the control loop's whole ``solve`` (data fill, solve, KKT certificate, fallback);
-* peers, when installed (the ``bench`` extra): ``qpsolvers`` with DAQP, PIQP and OSQP on
+* peers, when installed (the ``bench`` extra): ``qpsolvers`` with DAQP and PIQP on
   the condensed QP (timed around ``solve_qp`` alone, the condensed data given).
 
 Reported per contender: median and p95 milliseconds, the median of the per-belief ratio to
@@ -36,7 +36,6 @@ __all__ = ["compare_backends", "PEERS"]
 PEERS = {
     "daqp": {},
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "eps_duality_gap_abs": 1e-10},
-    "osqp": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True},
 }
 
 
@@ -75,7 +74,7 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
             if p not in available_solvers:
                 notes.append(f"qpsolvers solver {p!r} not installed: skipped")
     cq = loops["daqp"].exact.cq
-    times = {c: [] for c in [*loops, *peers]}
+    times = {c: [] for c in [*loops, *(f"qpsolvers+{p}" for p in peers)]}
     u0 = {c: [] for c in times}
     status = {c: {} for c in times}
     refs = []
@@ -93,20 +92,15 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
             u0[name].append(res.U[0] if res.status == "optimal" else None)
             status[name][res.status] = status[name].get(res.status, 0) + 1
         for p in peers:
+            c = f"qpsolvers+{p}"
+            A, bu = (data.A, data.b) if data.b.size else (None, None)
             t0 = time.perf_counter()
-            x = qp_solve(
-                data.H,
-                data.f,
-                data.A if data.b.size else None,
-                data.b if data.b.size else None,
-                solver=p,
-                **PEERS[p],
-            )
-            times[p].append(time.perf_counter() - t0)
+            x = qp_solve(data.H, data.f, A, bu, solver=p, **PEERS[p])
+            times[c].append(time.perf_counter() - t0)
             ok = x is not None and np.all(np.isfinite(x))
-            u0[p].append(np.asarray(x)[:2] if ok else None)
+            u0[c].append(np.asarray(x)[:2] if ok else None)
             key = "optimal" if ok else "failed"
-            status[p][key] = status[p].get(key, 0) + 1
+            status[c][key] = status[c].get(key, 0) + 1
     base = np.array(times["clarabel"])
     rows = []
     for c in times:
@@ -118,7 +112,7 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
         ]
         rows.append(
             {
-                "contender": c if c in loops else f"qpsolvers+{c}",
+                "contender": c,
                 "median_ms": float(np.median(ts) * 1e3),
                 "p95_ms": float(np.percentile(ts, 95) * 1e3),
                 "ratio_to_clarabel": float(np.median(ts / base)),

@@ -13,7 +13,7 @@ Commands
     symlink as ``DIR`` is refused.
 ``scc-opt list``
     The shipped planners and experiments.
-``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
+``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE] [--compare]``
     Per-step plan latency of planners on the paper scenario.
 
 Bad input, including a bad command line, prints one line
@@ -122,8 +122,10 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_bench
+    from .bench import run_bench, run_compare
 
+    if args.compare:
+        return run_compare(planners=args.planners, steps=args.steps, out=args.out)
     return run_bench(planners=args.planners, steps=args.steps, repeat=args.repeat, out=args.out)
 
 
@@ -159,6 +161,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=200, help="closed-loop steps per planner")
     b.add_argument("--repeat", type=int, default=1, help="runs per planner")
     b.add_argument("--out", help="write the JSON here (default results/bench.json)")
+    b.add_argument(
+        "--compare",
+        action="store_true",
+        help="the control-QP backends side by side with peer solvers (qpsolvers + DAQP and PIQP"
+        " when installed: the 'bench' extra), interleaved on the same closed-loop"
+        " beliefs, with u0 against an exact reference (default planners: efe-n10, ce-n10,"
+        " efe-n10-limited, ce-n10-limited)",
+    )
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scc_opt import Belief, ConfigError, Scenario, load_planner, load_scenario
+from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario
 from scc_opt.bench import shipped_planner_names
 from scc_opt.errors import PlanningError
 
@@ -52,27 +52,55 @@ def test_ill_conditioned_model_optimal_means_exact(name, backend, eps):
         assert n_optimal == 4
 
 
+def test_belief_of_1e300_is_refused():
+    # the case: coupled planners returned k = -2**63 as "optimal" for it
+    with pytest.raises(ConfigError, match=r"field 'belief'.*\|x\| <= 1e\+50"):
+        Belief(Scenario.paper().x0, 1e300 * np.eye(4))
+
+
 @pytest.mark.parametrize("name", ["coupled-n10", "coupled-n10-exact", "coupled-one-step"])
-def test_huge_covariance_gives_k_in_range(name):
+@pytest.mark.parametrize("scale", [1e20, 1e45])
+def test_huge_covariance_gives_k_in_range(name, scale):
     sc = Scenario.paper()
-    planner = load_planner(name, sc)
+    planner = load_planner(name, sc, time_limit_s=1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no RuntimeWarning reaches the user
-        plan = planner.plan(Belief(sc.x0, 1e300 * np.eye(4)), 0)
+        plan = planner.plan(Belief(sc.x0, scale * np.eye(4)), 0)
     assert np.all(np.isfinite(plan.u))
+    assert plan.k_sequence.dtype.kind == "i"
     assert plan.k_sequence.min() >= 1 and plan.k_sequence.max() <= sc.sensing.K
-    assert plan.status != "optimal"  # the sensing program broke: said so
-    assert "fallback" in plan.status
+    if plan.status == "optimal" and planner.options.integer == "exact":  # certified
+        assert plan.gap <= 1e-6 * max(1.0, abs(plan.info["sensing_objective"]))
 
 
 @pytest.mark.parametrize("name", ["greedy", "efe-n10", "ce-n10", "efe-n10-limited", "coupled-n10"])
-def test_overflowing_mean_raises_planning_error(name):
+def test_extreme_mean_gives_finite_plan_or_planning_error(name):
     sc = Scenario.paper()
     planner = load_planner(name, sc)
+    with pytest.raises(ConfigError, match="field 'belief'"):  # the 1e308
+        Belief(np.full(4, 1e308), np.eye(4))
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        with pytest.raises(PlanningError, match=rf"planner '{name}' at step 0: no finite input"):
-            planner.plan(Belief(np.full(4, 1e308), np.eye(4)), 0)
+        warnings.simplefilter("error")  # no RuntimeWarning reaches the user
+        try:
+            plan = planner.plan(Belief(np.full(4, 1e50), np.eye(4)), 0)
+        except PlanningError as exc:
+            assert f"planner '{name}' at step 0" in str(exc)
+        else:
+            assert np.all(np.isfinite(plan.u_sequence))
+
+
+def test_checked_refuses_non_finite_and_out_of_range_plans():
+    sc = Scenario.paper()
+    planner = load_planner("efe-n10", sc, k_min=4, k_max=40)
+    good = planner.plan(Belief(sc.x0, np.array(sc.dynamics.Q)), 0)
+    bad_u = Plan(np.array([np.nan, 0.0]), 32, good.u_sequence, good.k_sequence, "optimal")
+    with pytest.raises(PlanningError, match=r"planner 'efe-n10' at step 3: no finite input"):
+        planner.checked(bad_u, 3)
+    k = good.k_sequence.copy()
+    k[0] = 41
+    bad_k = Plan(good.u, 41, good.u_sequence, k, "optimal")
+    with pytest.raises(PlanningError, match=r"subcarriers .* outside 4\.\.40"):
+        planner.checked(bad_k, 3)
 
 
 @pytest.mark.parametrize("step", [-1, 1.5, True, "3", 10**10])

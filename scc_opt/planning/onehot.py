@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from ..errors import ConfigError
@@ -77,6 +76,8 @@ class OneHotSensing:
         self.Z = None
 
     def attach(self, N: int):
+        import cvxpy as cp  # imported when a one-hot program is built, not before
+
         self.Z = Z = cp.Variable((N, self.kvals.size), name="z", boolean=self.integer)
         cons = [cp.sum(Z, axis=1) == 1]
         if not self.integer:
@@ -107,6 +108,8 @@ class OneHotPlanner(Planner):
                 f"infeasible budget: {o.budget} < k_min * horizon = {o.k_min * o.horizon}",
                 field="budget",
             )
+        import cvxpy as cp
+
         if o.integer == "exact" and o.mip_solver not in cp.installed_solvers():
             raise ConfigError(
                 f"mixed-integer solver {o.mip_solver!r} is not installed (installed:"

@@ -5,9 +5,10 @@ design.md, sections "Statuses and fallback" and "The condensed QP".
 A backend's ``optimal`` is certified before it is reported: the relative KKT residual of
 the returned point on the condensed QP (:func:`~.condensed.kkt_residual`, stationarity,
 primal feasibility and complementarity, in the original unscaled data) must be at most
-:data:`KKT_TOL`. If it is not, the point is polished on its active set
-(:func:`~.condensed.polish`), and if that fails the QP is solved again on the condensed
-form by DAQP; a point that still fails gets ``fallback:kkt``.
+:data:`KKT_TOL`. An interior-point answer of a constrained QP is first polished on its
+active set (:func:`~.condensed.polish`), kept when that certifies. A point that fails is
+polished; if that fails the QP is solved again on the condensed form by DAQP; a point that
+still fails gets ``fallback:kkt``.
 """
 
 from __future__ import annotations
@@ -87,6 +88,14 @@ class ControlLoop:
         else:
             data = self.exact.cq.fill(m, W, xd, self.u_prev)
         U = sol.u
+        if data.b.size and self.exact is not self.backend:
+            # an interior-point point sits up to its tolerance off the active set, which
+            # moves u along flat directions by far more than the KKT residual shows:
+            # solve on its active set exactly whenever that certifies
+            for tol in (1e-6, 1e-5, 1e-7, 1e-4):  # active-set guesses, tightest slack first
+                pol = polish(data, U, act_tol=tol)
+                if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
+                    return pol[0].reshape(U.shape), "optimal", "polished"
         if kkt_residual(data, U, sol.duals) <= KKT_TOL:
             return U, "optimal", None
         pol = polish(data, U)

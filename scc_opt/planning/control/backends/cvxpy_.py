@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 import time
 
-import cvxpy as cp
 import numpy as np
 
 from ....model import NU, NX
@@ -27,6 +26,8 @@ __all__ = ["CvxpyBackend"]
 
 def _rows(c, expr_of_t, N):
     """cvxpy constraints ``lower <= c @ z_t <= upper`` for ``t = 0..N-1``."""
+    import cvxpy as cp
+
     out = []
     for t in range(N):
         e = expr_of_t(t)
@@ -46,6 +47,9 @@ class CvxpyBackend:
     name = "cvxpy"
 
     def __init__(self, problem: ControlProblem, joint=None):
+        import cvxpy as cp  # imported when a cvxpy backend is built, not before
+
+        self._cp = cp
         d = self.d = problem
         N, opts = d.N, problem.options
         self.m = cp.Parameter(NX, name="m")
@@ -111,6 +115,7 @@ class CvxpyBackend:
         """Nothing to forget: every solve is cold (``warm_start=False``)."""
 
     def solve(self, m, W, xd, u_prev) -> QPSolution:
+        cp = self._cp
         d = self.d
         self.m.value = m
         prev = np.vstack([m[None, :], xd[:-1]])
