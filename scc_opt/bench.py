@@ -136,9 +136,11 @@ def run_bench(
     steps: int = 200,
     repeat: int = 1,
     out: str | None = None,
-    stream=sys.stdout,
+    stream=None,
 ) -> int:
-    """Benchmark planners on the paper scenario; print a table and write JSON."""
+    """Benchmark planners on the paper scenario; print a table (on ``stream``, default the
+    current ``sys.stdout``) and write JSON."""
+    stream = sys.stdout if stream is None else stream
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if repeat < 1:
@@ -188,9 +190,10 @@ def run_bench(
 
 
 def run_compare(
-    planners: list[str] | None = None, steps: int = 200, out: str | None = None, stream=sys.stdout
+    planners: list[str] | None = None, steps: int = 200, out: str | None = None, stream=None
 ) -> int:
     """``bench --compare``: see :mod:`scc_opt.bench_compare`; prints a table, writes JSON."""
+    stream = sys.stdout if stream is None else stream
     from .bench_compare import compare_backends
 
     if steps < 2:

@@ -32,6 +32,9 @@ def test_public_names_are_unchanged_and_resolve():
         "Scenario", "SensingModel", "Trajectory", "free_energy", "gaussian_vfe",
         "load_experiment", "load_planner", "load_planner_spec", "load_scenario",
         "planner_types", "predict", "run_experiment", "simulate", "summarize", "update",
+        # added with the planning package split
+        "ConstraintSet", "ControlOptions", "StageConstraint", "OneHotOptions", "OneHotPlanner",
+        "SensingOptions",
     }  # fmt: skip
     assert set(scc_opt.__all__) == expected and len(scc_opt.__all__) == len(expected)
     from scc_opt import inference, model, simulation
