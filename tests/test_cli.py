@@ -333,3 +333,17 @@ def test_out_folder_safety(tmp_path, monkeypatch, capsys):
     assert run_cli("run", "smoke", "--out", prev, "--no-figures") == 0
     assert (prev / "stale.txt").read_text() == "old" and (prev / "summary.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "mine", "prev"]
+
+
+def test_bench_compare_writes_json_with_exact_default_backend(tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    args = ("bench", "--compare", "--planners", "efe-n10-limited", "--steps", 12, "--out", out)
+    assert run_cli(*args) == 0
+    doc = json.loads(out.read_text())
+    rows = {r["contender"]: r for r in doc["planners"]["efe-n10-limited"]["rows"]}
+    assert {"daqp", "clarabel", "cvxpy"} <= set(rows)
+    for name in ("daqp", "clarabel", "cvxpy"):  # every backend certified exact: u0 to 1e-8
+        assert rows[name]["statuses"] == {"optimal": 6}
+        assert rows[name]["max_u0_err"] <= 1e-8
+    assert rows["clarabel"]["ratio_to_clarabel"] == 1.0
+    assert "ratio to clarabel" in capsys.readouterr().out
