@@ -106,6 +106,16 @@ class Belief:
         object.__setattr__(self, "mean", frozen_array(mean))
         object.__setattr__(self, "cov", frozen_array(cov))
 
+    @classmethod
+    def trusted(cls, mean: np.ndarray, cov: np.ndarray) -> Belief:
+        """A belief built without the checks, for a posterior this library computed itself
+        (the closed loop's Kalman update, whose every value is finite-checked; the Joseph
+        form keeps it symmetric positive definite). Arrays are copied read-only."""
+        b = object.__new__(cls)
+        object.__setattr__(b, "mean", frozen_array(mean))
+        object.__setattr__(b, "cov", frozen_array(cov))
+        return b
+
 
 def predict(
     m: np.ndarray, W: np.ndarray, A: np.ndarray, B: np.ndarray, u: np.ndarray, Q: np.ndarray

@@ -167,10 +167,13 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
 
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
-        try:
-            belief = Belief(means[t], covs[t])
-        except ConfigError as exc:
-            raise stop(t, f"invalid belief: {exc.reason}") from None
+        if t == 0:  # the initial belief is the scenario's, checked once
+            try:
+                belief = Belief(means[t], covs[t])
+            except ConfigError as exc:
+                raise stop(t, f"invalid belief: {exc.reason}") from None
+        else:  # our own Kalman posterior, finite-checked below at every step
+            belief = Belief.trusted(means[t], covs[t])
         t0 = time.perf_counter()
         plan = planner.plan(belief, t)
         t_plan[t] = time.perf_counter() - t0

@@ -171,20 +171,18 @@ class Planner(ABC):
         """Return ``plan`` if ``u`` is finite and every ``k`` an integer in
         :attr:`k_bounds`; otherwise raise :class:`~scc_opt.errors.PlanningError` (design.md,
         "Statuses and fallback")."""
-        where = f"planner {self.name!r} at step {step}"
-        if not (np.all(np.isfinite(plan.u)) and np.all(np.isfinite(plan.u_sequence))):
+        # a sum is finite only if every term is: one reduction per array
+        if not math.isfinite(plan.u.sum() + plan.u_sequence.sum()):
             raise PlanningError(
-                f"{where}: no finite input, even from the fallback ({plan.status}); the"
-                " belief is outside the range the model can plan for"
+                f"planner {self.name!r} at step {step}: no finite input, even from the"
+                f" fallback ({plan.status}); the belief is outside the range the model can"
+                " plan for"
             )
         k, (lo, hi) = plan.k_sequence, self.k_bounds
-        if (
-            not np.issubdtype(k.dtype, np.integer)
-            or k.min() < lo
-            or k.max() > hi
-            or plan.k_next != k[0]
-        ):
-            raise PlanningError(f"{where}: subcarriers {k!r} outside {lo}..{hi}")
+        if k.dtype.kind not in "iu" or plan.k_next != k[0] or not lo <= k.min() <= k.max() <= hi:
+            raise PlanningError(
+                f"planner {self.name!r} at step {step}: subcarriers {k!r} outside {lo}..{hi}"
+            )
         return plan
 
     def __repr__(self) -> str:

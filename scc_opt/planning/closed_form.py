@@ -22,7 +22,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from ..inference import Belief
 from ..model import Scenario
@@ -56,15 +55,23 @@ def aif_control(scenario: Scenario, m: np.ndarray, W: np.ndarray, step: int):
     objective : float
     """
     dyn, goal = scenario.dynamics, scenario.goal
-    A, B = dyn.A, dyn.B
-    S = A @ W @ A.T + dyn.Q + np.linalg.inv(goal.Q_goal)  # S_u
-    cS = cho_factor(S)
-    r = scenario.desired(step + 1) - A @ m
-    SiB = cho_solve(cS, B)
-    H = B.T @ SiB + goal.R_goal
+    return _aif(
+        dyn.A, dyn.B, dyn.Q + np.linalg.inv(goal.Q_goal), goal.R_goal,
+        scenario.desired(step + 1), m, W,
+    )  # fmt: skip
+
+
+def _aif(A, B, Q_plus, Rg, x_next, m, W):
+    """The closed form with ``Q_plus = Q + Q_goal^-1`` given: ``S_u`` is SPD and at least
+    ``Q_goal^-1``, so its explicit 4x4 inverse is well conditioned."""
+    Si = np.linalg.inv(A @ W @ A.T + Q_plus)  # S_u^-1
+    Si = 0.5 * (Si + Si.T)
+    r = x_next - A @ m
+    SiB = Si @ B
+    H = B.T @ SiB + Rg
     u = np.linalg.solve(H, SiB.T @ r)
     e = r - B @ u
-    obj = 0.5 * e @ cho_solve(cS, e) + 0.5 * u @ goal.R_goal @ u
+    obj = 0.5 * e @ Si @ e + 0.5 * u @ Rg @ u
     return u, float(obj)
 
 
@@ -100,8 +107,24 @@ class _OneStep(Planner):
 
     Options = _NoOptions
 
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        dyn, goal = scenario.dynamics, scenario.goal
+        # built once: the model's matrices and the desired states of a run
+        self._A, self._B, self._Rg = np.array(dyn.A), np.array(dyn.B), np.array(goal.R_goal)
+        self._Q_plus = dyn.Q + np.linalg.inv(goal.Q_goal)
+        self._xd = scenario.desired(np.arange(scenario.steps + 2))
+
+    def _x_next(self, step: int) -> np.ndarray:
+        """``x_des(step + 1)`` from the table (computed alone beyond it)."""
+        if step + 1 < self._xd.shape[0]:
+            return self._xd[step + 1]
+        return self.scenario.desired(step + 1)
+
     def _control(self, belief: Belief, step: int) -> tuple[np.ndarray, float]:
-        return aif_control(self.scenario, belief.mean, belief.cov, step)
+        return _aif(
+            self._A, self._B, self._Q_plus, self._Rg, self._x_next(step), belief.mean, belief.cov
+        )
 
     def _k_next(self) -> int:
         return self.scenario.k_star()
@@ -147,7 +170,11 @@ class GreedyPlanner(AIFPlanner):
     type_name = "greedy"
 
     def _control(self, belief, step):
-        return greedy_control(self.scenario, belief.mean, step), float("nan")
+        return self._pinvB @ (self._x_next(step) - self._A @ belief.mean), float("nan")
+
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        self._pinvB = np.linalg.pinv(self._B)
 
 
 @register
