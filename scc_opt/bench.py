@@ -181,11 +181,7 @@ def run_bench(
         "rows": rows,
     }
     path = Path(out) if out else Path("results") / "bench.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    tmp.replace(path)
-    print(f"wrote {path}", file=stream)
+    _write_json(path, doc, stream)
     return 0
 
 
@@ -206,9 +202,8 @@ def run_compare(
             raise ConfigError(f"expected a planner of type 'efe', got {spec.type!r}", name)
         rows, notes = compare_backends(name, scenario, steps=steps)
         doc["planners"][name] = {"rows": rows, "notes": notes}
-        print(
-            f"{name}: median per plan [ms], ratio to clarabel (paired), max |u0 - ref|", file=stream
-        )
+        head = "median and p95 per plan [ms], ratio to clarabel (paired), max |u0 - ref|"
+        print(f"{name}: {head}", file=stream)
         for r in rows:
             print(
                 f"  {r['contender']:<18} {r['median_ms']:>8.4f} {r['p95_ms']:>8.4f}"
@@ -218,9 +213,14 @@ def run_compare(
         for n in notes:
             print(f"  note: {n}", file=stream)
     path = Path(out) if out else Path("results") / "bench-compare.json"
+    _write_json(path, doc, stream)
+    return 0
+
+
+def _write_json(path: Path, doc: dict, stream) -> None:
+    """Write ``doc`` to ``path`` atomically (a temporary file, then a rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
     tmp.replace(path)
     print(f"wrote {path}", file=stream)
-    return 0

@@ -22,10 +22,11 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..inference import Belief
-from .base import Plan, Planner, PlannerOptions, register
+from .base import Plan, PlannerOptions, register
 from .control.loop import ControlLoop
 from .control.options import ControlOptions
-from .sensing.options import SensingOptions, resolve_k_max
+from .qp_planner import QPPlanner
+from .sensing.options import SensingOptions, resolve_k_bounds
 from .sensing.rules import make_rule
 
 __all__ = ["EFEOptions", "EFEPlanner"]
@@ -58,7 +59,7 @@ class EFEOptions(ControlOptions, SensingOptions, PlannerOptions):
 
 
 @register
-class EFEPlanner(Planner):
+class EFEPlanner(QPPlanner):
     """N-step EFE / certainty-equivalent QP planner with a goal-prior or coupled rule."""
 
     type_name = "efe"
@@ -67,35 +68,13 @@ class EFEPlanner(Planner):
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
         o = self.options
-        self.k_max = resolve_k_max(scenario, o.k_min, o.k_max)
-        if o.budget is not None and o.budget < o.k_min * o.horizon:
-            raise ConfigError(
-                f"infeasible budget: {o.budget} < k_min * horizon = {o.k_min * o.horizon}",
-                field="budget",
-            )
+        self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
         self.control = ControlLoop(scenario, o.control)
         self.rule = make_rule(scenario, o.sensing_rule, o.horizon, self.k_max, self.terminal_Q)
 
     @property
     def terminal_Q(self) -> np.ndarray:
         return self.control.problem.Qs[-1]
-
-    @property
-    def qp(self):
-        """The control backend (``.problem`` is the cvxpy Problem for ``cvxpy``)."""
-        return self.control.backend
-
-    @property
-    def _u_prev(self) -> np.ndarray:
-        return self.control.u_prev
-
-    def reset(self, rng=None):
-        super().reset(rng)
-        self.control.reset()
-
-    @property
-    def k_bounds(self) -> tuple[int, int]:
-        return self.options.k_min, self.k_max
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)

@@ -19,12 +19,13 @@ import numpy as np
 from ..errors import ConfigError
 from ..inference import Belief
 from ..validation import as_choice, as_int
-from .base import Plan, Planner, PlannerOptions, register
+from .base import Plan, PlannerOptions, register
 from .control.backends.cvxpy_ import CvxpyBackend
 from .control.loop import ControlLoop
 from .control.options import ControlOptions
 from .control.problem import ControlProblem
-from .sensing.options import resolve_k_max
+from .qp_planner import QPPlanner
+from .sensing.options import resolve_k_bounds
 
 __all__ = ["OneHotOptions", "OneHotPlanner", "OneHotSensing"]
 
@@ -93,7 +94,7 @@ class OneHotSensing:
 
 
 @register
-class OneHotPlanner(Planner):
+class OneHotPlanner(QPPlanner):
     """The joint (u, k) program of the module docstring."""
 
     type_name = "onehot"
@@ -102,12 +103,7 @@ class OneHotPlanner(Planner):
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
         o = self.options
-        self.k_max = resolve_k_max(scenario, o.k_min, o.k_max)
-        if o.budget is not None and o.budget < o.k_min * o.horizon:
-            raise ConfigError(
-                f"infeasible budget: {o.budget} < k_min * horizon = {o.k_min * o.horizon}",
-                field="budget",
-            )
+        self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
         import cvxpy as cp
 
         if o.integer == "exact" and o.mip_solver not in cp.installed_solvers():
@@ -123,18 +119,6 @@ class OneHotPlanner(Planner):
         backend = CvxpyBackend(ControlProblem.build(scenario, copts), joint=self.joint)
         self.control = ControlLoop(scenario, copts, backend=backend)
         self._k_star = scenario.k_star(o.k_min, self.k_max)
-
-    @property
-    def qp(self):
-        return self.control.backend
-
-    def reset(self, rng=None):
-        super().reset(rng)
-        self.control.reset()
-
-    @property
-    def k_bounds(self) -> tuple[int, int]:
-        return self.options.k_min, self.k_max
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)

@@ -23,7 +23,7 @@ from ...errors import ConfigError
 from ...validation import as_choice, as_int, as_positive
 from .program import INTEGER_MODES, RELAXATIONS
 
-__all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max"]
+__all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max", "resolve_k_bounds"]
 
 SENSING_RULES = ("goal-prior", "coupled")
 #: options read only by the coupled rule
@@ -100,5 +100,16 @@ def resolve_k_max(scenario, k_min: int, k_max: int | None) -> int:
         raise ConfigError(
             f"expected 1 <= k_min <= k_max <= K = {K}, got k_min = {k_min}, k_max = {out}",
             field="k_max",
+        )
+    return out
+
+
+def resolve_k_bounds(scenario, k_min: int, k_max: int | None, budget, horizon: int) -> int:
+    """:func:`resolve_k_max`, and a budget (if any) checked against ``k_min * horizon``."""
+    out = resolve_k_max(scenario, k_min, k_max)
+    if budget is not None and budget < k_min * horizon:
+        raise ConfigError(
+            f"infeasible budget: {budget} < k_min * horizon = {k_min * horizon}",
+            field="budget",
         )
     return out

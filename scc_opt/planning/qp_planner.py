@@ -1,0 +1,37 @@
+"""What the QP planners (``efe``, ``onehot``) share: a control loop and subcarrier bounds.
+
+design.md, sections "Planner protocol" and "Planner outputs".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Planner
+
+__all__ = ["QPPlanner"]
+
+
+class QPPlanner(Planner):
+    """A planner with a :class:`~scc_opt.planning.control.loop.ControlLoop` in
+    ``self.control`` and bounds ``options.k_min .. self.k_max`` (set by the subclass)."""
+
+    control = None
+    k_max: int = 0
+
+    @property
+    def qp(self):
+        """The control backend (``.problem`` is the cvxpy Problem for ``cvxpy``)."""
+        return self.control.backend
+
+    @property
+    def _u_prev(self) -> np.ndarray:
+        return self.control.u_prev
+
+    @property
+    def k_bounds(self) -> tuple[int, int]:
+        return self.options.k_min, self.k_max
+
+    def reset(self, rng=None):
+        super().reset(rng)
+        self.control.reset()
