@@ -7,7 +7,7 @@ Commands
     ``summary.json``, ``runs.csv``, ``report.md`` and figures into ``DIR``
     (default ``results/<experiment>``).
 ``scc-opt list``
-    The shipped planners and experiments.
+    The planners and experiments names resolve to, and where each comes from.
 ``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE]``
     Per-step plan latency of planners on the paper scenario.
 
@@ -70,26 +70,9 @@ def _print_table(summary: dict) -> None:
 
 
 def _cmd_list(args) -> int:
-    from .model import read_toml
-    from .planning.base import planner_types
-    from .planning.config import config_dirs
+    from .resources import print_list
 
-    for kind in ("planners", "experiments"):
-        print(f"{kind}:")
-        seen = set()
-        for d in config_dirs(kind):
-            for f in sorted(d.glob("*.toml")) if d.is_dir() else []:
-                if f.stem in seen:
-                    continue
-                seen.add(f.stem)
-                try:
-                    data = read_toml(f)
-                    desc = data.get("description", "")
-                    tag = f"[{data['type']}] " if kind == "planners" and "type" in data else ""
-                except ConfigError as exc:
-                    tag, desc = "", f"(invalid: {exc})"
-                print(f"  {f.stem:<28} {tag}{desc}")
-    print(f"planner types: {', '.join(planner_types())}")
+    print_list()
     return 0
 
 

@@ -27,13 +27,10 @@ _RESERVED = ("type", "name", "description")
 
 def config_dirs(kind: str) -> list[Path]:
     """Folders searched for named configs of ``kind`` (``"planners"`` or ``"experiments"``):
-    ``./<kind>`` then the project checkout's ``<kind>`` next to the package."""
-    here = Path(__file__).resolve().parents[2] / kind
-    cwd = Path.cwd() / kind
-    out = [cwd]
-    if here != cwd:
-        out.append(here)
-    return out
+    ``./<kind>`` then the installed copy (see :mod:`scc_opt.resources`)."""
+    from ..resources import search_dirs
+
+    return [folder for folder, _ in search_dirs(kind)]
 
 
 def find_config(kind: str, name_or_path: str | Path, relative_to: Path | None = None) -> Path:
