@@ -19,6 +19,7 @@ from .model import (
 from .planning import (
     Plan,
     Planner,
+    PlannerOptions,
     PlannerSpec,
     load_planner,
     load_planner_spec,
@@ -42,6 +43,7 @@ __all__ = [
     "GoalPrior",
     "Plan",
     "Planner",
+    "PlannerOptions",
     "PlannerSpec",
     "Run",
     "Scenario",

@@ -102,6 +102,7 @@ def print_list(stream=None) -> None:
     from .errors import ConfigError
     from .model import read_toml
     from .planning.base import planner_types
+    from .plugins import entry_point_types
 
     out = stream if stream is not None else sys.stdout
     for kind in KINDS:
@@ -119,3 +120,7 @@ def print_list(stream=None) -> None:
             where = e.origin + (" (shadows installed)" if e.shadows else "")
             print(f"  {e.name:<28} {where:<14} {tag}{desc}", file=out)
     print(f"planner types: {', '.join(planner_types())}", file=out)
+    plugins = entry_point_types()
+    if plugins:
+        listed = ", ".join(f"{name} ({value})" for name, value in plugins)
+        print(f"plugin planner types (entry points 'scc_opt.planners'): {listed}", file=out)

@@ -162,10 +162,8 @@ def planner_types() -> list[str]:
 
 
 def planner_class(type_name: str, source: str | None = None) -> type[Planner]:
-    if type_name not in _REGISTRY:
-        raise ConfigError(
-            f"unknown planner type {type_name!r}; expected one of {', '.join(planner_types())}",
-            field="type",
-            source=source,
-        )
+    if type_name not in _REGISTRY:  # user planners: entry points or "package.module:Class"
+        from ..plugins import load_planner_type
+
+        return load_planner_type(type_name, source)
     return _REGISTRY[type_name]

@@ -1,0 +1,102 @@
+"""User planners from another package, by ``module:Class`` and by entry point, via the CLI."""
+
+import json
+import re
+
+import pytest
+
+from scc_opt import cli
+
+from .plugin_pkg import write_package, write_planner
+
+
+def run_cli(*args):
+    return cli.main([str(a) for a in args])
+
+
+def _experiment(tmp_path, planners, seeds=2, steps=12):
+    names = ", ".join(f'"{p}"' for p in planners)
+    path = tmp_path / "exp.toml"
+    path.write_text(f"planners = [{names}]\nseeds = {seeds}\nsteps = {steps}\n")
+    return path
+
+
+def _rows(out):
+    return json.loads((out / "summary.json").read_text())["rows"]
+
+
+def test_module_class_plugin_through_the_cli(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(write_package(tmp_path / "site", "user_pkg_mc")))
+    log = tmp_path / "runs.log"
+    same = write_planner(tmp_path / "echo.toml", "user_pkg_mc:Echo", log=str(log))
+    half = write_planner(tmp_path / "half.toml", "user_pkg_mc:Echo", gain=0.5)
+    exp = _experiment(tmp_path, ["aif-one-step", same, half])
+    out = tmp_path / "out"
+    assert run_cli("run", exp, "--out", out, "--no-figures") == 0
+    aif, echo, echo_half = _rows(out)
+    assert (echo["planner"], echo["type"]) == ("echo", "user_pkg_mc:Echo")
+    # gain 1 plans exactly like the shipped closed form; gain 0.5 does not
+    for m in ("control_cost", "sensing_cost", "total_cost"):
+        assert echo[m] == aif[m]
+    assert echo_half["control_cost"]["mean"] != aif["control_cost"]["mean"]
+    assert len(log.read_text().splitlines()) == 2  # the plugin computed both seeds
+
+
+def test_entry_point_plugin_through_the_cli(tmp_path, monkeypatch, capsys):
+    site = write_package(tmp_path / "site", "user_pkg_ep", entry_point="echo-ep")
+    monkeypatch.syspath_prepend(str(site))
+    pl = write_planner(tmp_path / "ep.toml", "echo-ep", gain=0.5)
+    ref = write_planner(tmp_path / "ref.toml", "user_pkg_ep:Echo", gain=0.5)
+    exp = _experiment(tmp_path, [pl, ref])
+    out = tmp_path / "out"
+    assert run_cli("run", exp, "--out", out, "--no-figures") == 0
+    by_ep, by_ref = _rows(out)
+    assert by_ep["type"] == "echo-ep"
+    assert by_ep["control_cost"] == by_ref["control_cost"]
+    capsys.readouterr()
+    assert run_cli("list") == 0
+    assert "echo-ep (user_pkg_ep:Echo)" in capsys.readouterr().out
+
+
+BROKEN = {
+    "import error": ("no_such_user_pkg:Echo", {}, "cannot import module 'no_such_user_pkg'"),
+    "no such class": ("{pkg}:Missing", {}, "has no attribute 'Missing'"),
+    "not a Planner": ("{pkg}:NotAPlanner", {}, "is not a subclass of scc_opt.Planner"),
+    "no plan()": ("{pkg}:NoPlan", {}, "does not implement plan"),
+    "bad Options class": ("{pkg}:BadOptions", {}, "Options must be a dataclass"),
+    "unknown option": ("{pkg}:Echo", {"gian": 2.0}, "field 'gian'.*valid options are"),
+    "rejected option": ("{pkg}:Echo", {"gain": -1.0}, "rejected its options.*gain must be > 0"),
+    "bad reference": ("{pkg}:", {}, "expected 'package.module:ClassName'"),
+    "unknown type": ("no-such-type", {}, "unknown planner type 'no-such-type'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_broken_plugin_exits_2_naming_it(tmp_path, monkeypatch, capsys, case):
+    monkeypatch.syspath_prepend(str(write_package(tmp_path / "site", "user_pkg_bad")))
+    ptype, options, pattern = BROKEN[case]
+    ptype = ptype.format(pkg="user_pkg_bad")
+    pl = write_planner(tmp_path / "p.toml", ptype, **options)
+    exp = _experiment(tmp_path, [pl])
+    out = tmp_path / "out"
+    assert run_cli("run", exp, "--out", out) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("scc-opt: error: "), err
+    assert str(pl) in err and re.search(pattern, err), err
+    if case != "unknown type":
+        assert f"plugin planner '{ptype}'" in err
+    assert not out.exists() and not (tmp_path / ".out.work").exists()
+
+
+def test_broken_entry_point_names_it(tmp_path, monkeypatch, capsys):
+    site = tmp_path / "site"
+    dist = site / "broken_ep-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-ep\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[scc_opt.planners]\nbroken-ep = gone_pkg:Gone\n")
+    monkeypatch.syspath_prepend(str(site))
+    exp = _experiment(tmp_path, [write_planner(tmp_path / "p.toml", "broken-ep")])
+    assert run_cli("run", exp, "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "plugin planner 'broken-ep' (entry point 'gone_pkg:Gone')" in err
+    assert "cannot import module 'gone_pkg'" in err and "Traceback" not in err
