@@ -29,9 +29,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import signal
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +41,6 @@ from .errors import ConfigError
 from .model import SCENARIO_OVERRIDES, Scenario, load_scenario, read_toml
 from .planning.base import OPTIMAL_STATUSES, planner_class
 from .planning.config import PlannerSpec, find_config, load_planner_spec
-from .simulation import simulate
 from .validation import as_finite, as_int
 
 __all__ = ["Experiment", "Row", "load_experiment", "run_experiment", "summarize"]
@@ -274,84 +270,53 @@ def _option_names(spec: PlannerSpec) -> set[str]:
     return {f.name for f in dataclasses.fields(planner_class(spec.type).Options)}
 
 
-# -- running --------------------------------------------------------------------------------
-_WORKER_ROWS: tuple[Row, ...] = ()
-_WORKER_CACHE: dict[int, Any] = {}
-
-
-def _init_worker(rows, ignore_sigint: bool = True):
-    global _WORKER_ROWS, _WORKER_CACHE
-    _WORKER_ROWS, _WORKER_CACHE = rows, {}
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    if ignore_sigint:  # workers: Ctrl-C is handled by the parent, which terminates them
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _run_task_args(args):
-    return _run_task(*args)
-
-
-def _run_task(row_idx: int, seed: int, steps: int, keep_trace: bool) -> dict:
-    row = _WORKER_ROWS[row_idx]
-    planner = _WORKER_CACHE.get(row_idx)
-    if planner is None:  # build once per worker and row (convex programs are built here)
-        planner = _WORKER_CACHE[row_idx] = row.planner.build(row.scenario)
-    run = simulate(row.scenario, planner, seed, steps)
-    out = {
-        "row": row_idx,
-        "seed": seed,
-        "control_cost": run.control_cost,
-        "sensing_cost": run.sensing_cost,
-        "total_cost": run.total_cost,
-        "mean_subcarriers": run.mean_subcarriers,
-        "plan_times": run.plan_times,
-        "solve_times": run.solve_times,
-        "status_counts": run.status_counts(),
-        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
-        "nodes_mean": float(run.nodes.mean()),
-    }
-    if keep_trace:
-        out["trace"] = {
-            "x": run.x,
-            "x_des": row.scenario.desired(np.arange(steps + 1)),
-            "k": run.k,
-            "cum_control": np.cumsum(run.control_costs),
-            "cum_sensing": np.cumsum(run.sensing_costs),
-        }
-    return out
-
-
+# -- running (see scc_opt.executors) -------------------------------------------------------
 def run_experiment(
-    exp: Experiment, workers: int = 1, progress: Callable[[int, int], None] | None = None
+    exp: Experiment,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    executor=None,
+    *,
+    saved: dict[tuple[int, int], dict] | None = None,
+    on_result: Callable[[dict], None] | None = None,
 ) -> list[dict]:
-    """Run every (row, seed); returns per-run results in row-major, seed order."""
-    tasks = [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
-    first = exp.seeds[0]
-    results: dict[tuple[int, int], dict] = {}
-    total = len(tasks)
-    if workers <= 1:
-        _init_worker(exp.rows, ignore_sigint=False)
-        for n, (i, s) in enumerate(tasks, 1):
-            results[(i, s)] = _run_task(i, s, exp.steps, s == first)
-            if progress:
-                progress(n, total)
-    else:
-        import multiprocessing as mp
+    """Run every (row, seed); returns per-run results in row-major, seed order.
 
-        ctx = mp.get_context("spawn")
-        args = [(i, s, exp.steps, s == first) for i, s in tasks]
-        pool = ctx.Pool(workers, initializer=_init_worker, initargs=(exp.rows,))
-        try:
-            for n, out in enumerate(pool.imap_unordered(_run_task_args, args), 1):
-                results[(out["row"], out["seed"])] = out
-                if progress:
-                    progress(n, total)
-            pool.close()
-        except BaseException:
-            pool.terminate()  # Ctrl-C or a failed run: stop the workers now
-            raise
-        finally:
-            pool.join()
+    Parameters
+    ----------
+    exp : Experiment
+        The experiment.
+    workers : int
+        Local worker processes (1: in this process), or the workers of the ``LocalCluster``
+        that ``executor="dask"`` starts.
+    progress : callable, optional
+        ``progress(done, total)`` after each run.
+    executor : str or Executor, optional
+        ``"local"`` (default), ``"dask"`` (a ``LocalCluster``), or an
+        :class:`~scc_opt.executors.Executor` such as ``DaskExecutor(scheduler=ADDRESS)``.
+        The numbers do not depend on it.
+    saved : dict, optional
+        ``{(row, seed): result}`` of runs already done (a resumed run): not rerun.
+    on_result : callable, optional
+        Called with each new result as it arrives (in completion order).
+    """
+    from .executors import get_executor, make_specs, run_specs
+
+    tasks = [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
+    results = {t: saved[t] for t in tasks if saved and t in saved}
+    todo = [t for t in tasks if t not in results]
+    runner = get_executor(executor, workers=workers)
+    done = len(results)
+
+    def arrived(result: dict) -> None:
+        nonlocal done
+        done += 1
+        if on_result is not None:
+            on_result(result)
+        if progress is not None:
+            progress(done, len(tasks))
+
+    results.update(run_specs(runner, make_specs(exp, todo), arrived))
     return [results[t] for t in tasks]
 
 
@@ -434,17 +399,3 @@ def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
                 entry["verdict"] = "a lower" if hi < 0 else ("a higher" if lo > 0 else "tie")
                 out.append(entry)
     return out
-
-
-def progress_printer(stream=sys.stderr) -> Callable[[int, int], None] | None:
-    """A ``\\r``-progress callback when ``stream`` is a terminal, else None."""
-    if not stream.isatty():
-        return None
-
-    def show(n, total):
-        stream.write(f"\r  runs {n}/{total}")
-        if n == total:
-            stream.write("\n")
-        stream.flush()
-
-    return show

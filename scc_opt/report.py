@@ -13,6 +13,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -377,9 +378,18 @@ def _jsonable(o):
 
 
 def write_outputs(
-    out_dir: Path, exp: Experiment, summary: dict, results: list[dict], figures: bool = True
+    out_dir: Path,
+    exp: Experiment,
+    summary: dict,
+    results: list[dict],
+    figures: bool = True,
+    extra: Callable[[Path], None] | None = None,
 ) -> Path:
-    """Write all outputs atomically into ``out_dir`` (replacing an existing folder)."""
+    """Write all outputs atomically into ``out_dir`` (replacing an existing folder).
+
+    ``extra(folder)``, if given, adds files to the new folder before it is renamed into
+    place (the saved runs, see :mod:`scc_opt.session`).
+    """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
@@ -389,6 +399,8 @@ def write_outputs(
         (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
         _write_csv(tmp / "runs.csv", exp, results)
         (tmp / "report.md").write_text(render_report(exp, summary, figs))
+        if extra is not None:
+            extra(tmp)
         if out_dir.exists():
             old = out_dir.with_name(f".{out_dir.name}.old-{tmp.name[-8:]}")
             out_dir.rename(old)

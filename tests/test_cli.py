@@ -180,7 +180,9 @@ def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
     assert run_cli("run", "smoke", "--out", out, "--no-figures") == 130
     assert not out.exists()
-    assert not list(tmp_path.iterdir())  # no temporary folder left either
+    # no temporary folder left either: only the work folder with the saved runs (--resume)
+    assert [p.name for p in tmp_path.iterdir()] == [".out.work"]
+    assert len(list((tmp_path / ".out.work" / "runs").iterdir())) == 8
     assert "interrupted" in capsys.readouterr().err
 
 
@@ -274,7 +276,8 @@ def test_ctrl_c_with_workers_stops_them_and_writes_nothing(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    assert not out.exists() and not list(tmp_path.iterdir())
+    # no partial results folder; at most the work folder of the runs saved so far (--resume)
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()] in ([], [".out.work"])
 
 
 def test_out_folder_safety(tmp_path, monkeypatch, capsys):

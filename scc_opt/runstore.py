@@ -1,0 +1,306 @@
+"""Saved runs: one JSON file per finished (row, seed) run, and the fingerprints they carry.
+
+A run being computed is saved, as soon as it arrives, into the *work folder*
+``<out parent>/.<out name>.work/`` (next to the results folder, which is only created at the
+end)::
+
+    .<name>.work/run.json                 manifest: fingerprints, how to reload the experiment
+    .<name>.work/runs/r0001-s000002.json  one finished run (row 1, seed 2)
+
+Each file is written to a temporary name, flushed to disk and renamed, so a file is either
+complete or absent after a crash or a power loss. A finished experiment copies the same
+``run.json`` and ``runs/`` into its results folder (``scc-opt report`` rebuilds the report
+from them) and removes the work folder.
+
+Fingerprints: :func:`experiment_hash` hashes the resolved experiment (every row's planner
+type and options, scenario, sweep point, the seeds and steps); :func:`code_hash` hashes this
+package's source, the source of any plugin planner it uses, and the versions of the numerical
+libraries. A saved run is reused only when both match.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = [
+    "MANIFEST",
+    "RunStore",
+    "code_hash",
+    "decode_result",
+    "encode_result",
+    "experiment_hash",
+    "work_path",
+]
+
+#: Name of the manifest in a work folder and in a results folder.
+MANIFEST = "run.json"
+RUNS = "runs"
+FORMAT = 1
+_RUN_FILE = re.compile(r"^r(\d+)-s(\d+)\.json$")
+_TMP_FILE = re.compile(r"^\.r\d+-s\d+\.json\.tmp-\d+$")
+_ARRAYS = ("plan_times", "solve_times")
+
+
+def work_path(out: str | Path) -> Path:
+    """The work folder of the results folder ``out``: ``<parent>/.<name>.work``."""
+    out = Path(out)
+    return out.parent / f".{out.name}.work"
+
+
+# -- fingerprints ---------------------------------------------------------------------------
+def _canon(o: Any) -> Any:
+    """A JSON-able canonical form: exact floats (hex), sorted keys, no file paths."""
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return {
+            "__type__": type(o).__qualname__,
+            **{
+                f.name: _canon(getattr(o, f.name))
+                for f in dataclasses.fields(o)
+                if f.name != "source"  # where a config was read from is not what it says
+            },
+        }
+    if isinstance(o, dict):
+        return {str(k): _canon(v) for k, v in sorted(o.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(o, list | tuple):
+        return [_canon(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return {"__array__": o.dtype.str, "shape": list(o.shape), "data": _canon(o.tolist())}
+    if isinstance(o, bool | np.bool_):
+        return bool(o)
+    if isinstance(o, int | np.integer):
+        return int(o)
+    if isinstance(o, float | np.floating):
+        return float(o).hex()
+    if o is None or isinstance(o, str):
+        return o
+    return repr(o)
+
+
+def experiment_hash(exp) -> str:
+    """SHA-256 of the resolved experiment: rows (planner specs, scenarios), seeds, steps...
+
+    The file paths the configs were read from are left out: the same experiment read from
+    another folder has the same hash.
+    """
+    text = json.dumps(_canon(exp), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def code_hash(planner_types: list[str] = ()) -> str:
+    """SHA-256 of the code that computes the runs.
+
+    Covers every ``.py`` file of this package, the source files of the plugin planner
+    classes among ``planner_types``, and the versions of numpy, scipy, cvxpy and clarabel.
+    """
+    from importlib import metadata
+
+    from .plugins import plugin_source_files
+
+    h = hashlib.sha256()
+    pkg = Path(__file__).resolve().parent
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    for f in plugin_source_files(list(planner_types)):
+        h.update(Path(f).name.encode() + b"\0" + Path(f).read_bytes() + b"\0")
+    for dist in ("numpy", "scipy", "cvxpy", "clarabel"):
+        try:
+            h.update(f"{dist}=={metadata.version(dist)}\0".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{dist} missing\0".encode())
+    return h.hexdigest()
+
+
+# -- one run <-> JSON -------------------------------------------------------------------------
+def _plain(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    return o
+
+
+def encode_result(result: dict) -> dict:
+    """A run's result as plain JSON types (floats are written exactly by ``json``)."""
+    return _plain(result)
+
+
+def decode_result(doc: dict) -> dict:
+    """Inverse of :func:`encode_result`: arrays back to numpy arrays."""
+    out = dict(doc)
+    out["row"], out["seed"] = int(doc["row"]), int(doc["seed"])
+    for key in _ARRAYS:
+        out[key] = np.asarray(doc[key], dtype=float)
+    out["status_counts"] = {str(k): int(v) for k, v in doc["status_counts"].items()}
+    if "trace" in doc:
+        tr = doc["trace"]
+        out["trace"] = {
+            "x": np.asarray(tr["x"], dtype=float),
+            "x_des": np.asarray(tr["x_des"], dtype=float),
+            "k": np.asarray(tr["k"], dtype=int),
+            "cum_control": np.asarray(tr["cum_control"], dtype=float),
+            "cum_sensing": np.asarray(tr["cum_sensing"], dtype=float),
+        }
+    return out
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+class RunStore:
+    """The saved runs of one experiment in a folder (a work folder or a results folder).
+
+    Parameters
+    ----------
+    path : Path
+        The folder holding ``run.json`` and ``runs/``.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.runs = self.path / RUNS
+        self.manifest_path = self.path / MANIFEST
+
+    def manifest(self) -> dict | None:
+        """The manifest, or None if there is none (or it is not one of ours)."""
+        try:
+            doc = json.loads(self.manifest_path.read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(doc, dict) or doc.get("tool") != "scc-opt":
+            return None
+        if "experiment_hash" not in doc:
+            return None
+        return doc
+
+    def check(self, experiment: str, code: str, what: str) -> dict:
+        """The manifest, after checking that its fingerprints are ``experiment`` and ``code``.
+
+        Raises
+        ------
+        ConfigError
+            No manifest, or a fingerprint differs (the message gives both hashes).
+        """
+        doc = self.manifest()
+        if doc is None:
+            raise ConfigError(f"{self.manifest_path} is missing or not an scc-opt manifest", what)
+        if doc["experiment_hash"] != experiment:
+            raise ConfigError(
+                f"the saved runs in {self.path} are of a different experiment or planner specs"
+                f" (hash {doc['experiment_hash'][:12]}, now {experiment[:12]})",
+                field=what,
+            )
+        if doc.get("code_hash") != code:
+            raise ConfigError(
+                f"the saved runs in {self.path} were made by a different code version (code"
+                f" hash {str(doc.get('code_hash'))[:12]}, now {code[:12]})",
+                field=what,
+            )
+        return doc
+
+    def run_files(self) -> list[Path]:
+        """The saved run files (only files named like ours)."""
+        if not self.runs.is_dir():
+            return []
+        return sorted(f for f in self.runs.iterdir() if _RUN_FILE.match(f.name) and f.is_file())
+
+    def load(self, experiment: str) -> dict[tuple[int, int], dict]:
+        """The saved runs whose file carries the fingerprint ``experiment``.
+
+        A file that cannot be read or does not match is skipped (that run is redone).
+        """
+        out = {}
+        for f in self.run_files():
+            try:
+                doc = json.loads(f.read_text())
+                if doc.get("experiment_hash") != experiment:
+                    continue
+                result = decode_result(doc["result"])
+            except (OSError, ValueError, KeyError, TypeError, AttributeError):
+                continue
+            m = _RUN_FILE.match(f.name)
+            if (result["row"], result["seed"]) == (int(m.group(1)), int(m.group(2))):
+                out[(result["row"], result["seed"])] = result
+        return out
+
+    def _file(self, row: int, seed: int) -> Path:
+        return self.runs / f"r{row:04d}-s{seed:06d}.json"
+
+    def create(self, manifest: dict, keep_runs: bool) -> None:
+        """Create the folder (or take over ours) and write the manifest.
+
+        Without ``keep_runs``, run files saved there before are removed first (only files
+        named like ours; anything else is left alone).
+        """
+        self.runs.mkdir(parents=True, exist_ok=True)
+        for f in self.runs.iterdir():
+            if _TMP_FILE.match(f.name) or (not keep_runs and _RUN_FILE.match(f.name)):
+                f.unlink(missing_ok=True)
+        _write_atomic(
+            self.manifest_path,
+            json.dumps({"tool": "scc-opt", "format": FORMAT, **manifest}, indent=1) + "\n",
+        )
+
+    def save(self, result: dict, experiment: str) -> None:
+        """Save one finished run (atomically)."""
+        doc = {"format": FORMAT, "experiment_hash": experiment, "result": encode_result(result)}
+        _write_atomic(self._file(result["row"], result["seed"]), json.dumps(doc) + "\n")
+
+    def copy_to(self, dest: Path, tasks: list[tuple[int, int]]) -> None:
+        """Copy the manifest and the runs of ``tasks`` into ``dest`` (a new results folder)."""
+        (dest / RUNS).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(self.manifest_path, dest / MANIFEST)
+        for row, seed in tasks:
+            src = self._file(row, seed)
+            target = dest / RUNS / src.name
+            try:
+                os.link(src, target)  # same file system: no copy needed
+            except OSError:
+                shutil.copy2(src, target)
+
+    def remove(self) -> None:
+        """Delete what we wrote here; folders are removed only if nothing else is left."""
+        if self.runs.is_dir():
+            for f in self.runs.iterdir():
+                if _RUN_FILE.match(f.name) or _TMP_FILE.match(f.name):
+                    f.unlink(missing_ok=True)
+        self.manifest_path.unlink(missing_ok=True)
+        for d in (self.runs, self.path):
+            try:
+                d.rmdir()
+            except OSError:
+                pass  # not empty (someone else's files) or already gone

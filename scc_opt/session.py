@@ -1,0 +1,250 @@
+"""One ``scc-opt run``: executor, saved runs, ``--resume``, progress; and ``scc-opt report``.
+
+:class:`RunSession` is what the ``run`` command drives between loading the experiment and
+writing the results folder:
+
+1. :meth:`RunSession.open` checks everything that can be wrong (executor, scheduler,
+   ``--resume`` fingerprints) before anything is written;
+2. :meth:`RunSession.run` saves each run into the work folder as it completes (see
+   :mod:`scc_opt.runstore`) and shows the progress;
+3. :meth:`RunSession.save_into` copies the saved runs into the new results folder,
+   :meth:`RunSession.finish` removes the work folder.
+
+An interrupted or crashed run leaves its work folder; ``scc-opt run EXP --resume`` then
+computes only the missing runs. Without ``--resume`` a run starts over, as before.
+
+:func:`rebuild_report` rewrites ``report.md`` and the figures of a results folder from its
+saved runs, without computing anything.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .errors import ConfigError
+from .executors import DaskExecutor, get_executor
+from .progress import Progress
+from .runstore import RunStore, code_hash, experiment_hash, work_path
+
+__all__ = ["RunSession", "rebuild_report"]
+
+
+def _tasks(exp) -> list[tuple[int, int]]:
+    return [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
+
+
+class RunSession:
+    """The executor and the saved runs of one ``scc-opt run`` into ``out``.
+
+    Use :meth:`open`; then :meth:`run`, pass :meth:`save_into` to
+    :func:`~scc_opt.report.write_outputs` as its ``extra`` hook, and call :meth:`finish`.
+    """
+
+    def __init__(self, exp, out, executor, store, saved, manifest, quiet, note):
+        self.exp, self.out, self.executor, self.store = exp, Path(out), executor, store
+        self.saved, self.manifest, self.quiet, self.note = saved, manifest, quiet, note
+        self.hash = manifest["experiment_hash"]
+
+    @classmethod
+    def open(
+        cls,
+        exp,
+        out: str | Path,
+        *,
+        executor: str | None = None,
+        workers: int = 1,
+        scheduler: str | None = None,
+        resume: bool = False,
+        quiet: bool = False,
+        experiment_arg: str | None = None,
+        seeds: int | None = None,
+        steps: int | None = None,
+    ) -> RunSession:
+        """Check the run's options and saved runs; nothing is written here.
+
+        Parameters
+        ----------
+        exp : Experiment
+            The loaded experiment.
+        out : Path
+            The results folder (already checked by ``check_output_dir``).
+        executor, workers, scheduler
+            See :func:`scc_opt.executors.get_executor`.
+        resume : bool
+            Reuse the runs saved by an earlier, interrupted run of the same experiment.
+        quiet : bool
+            No progress and no status lines.
+        experiment_arg, seeds, steps
+            How the experiment was loaded (recorded, so that ``scc-opt report`` can reload it).
+
+        Raises
+        ------
+        ConfigError
+            A bad executor option, an unreachable scheduler, a work folder that is not ours,
+            or saved runs of a different experiment or code version with ``resume``.
+        """
+        out = Path(out)
+        runner = get_executor(executor, workers=workers, scheduler=scheduler)
+        store = RunStore(work_path(out))
+        if store.path.exists() and store.manifest() is None:
+            raise ConfigError(
+                f"{store.path} exists and was not made by scc-opt; refusing to use it as the"
+                " work folder (move it away)",
+                field="--out",
+            )
+        exp_hash = experiment_hash(exp)
+        manifest = {
+            "experiment_hash": exp_hash,
+            "code_hash": code_hash([row.planner.type for row in exp.rows]),
+            "experiment": str(Path(exp.source).resolve()) if exp.source else experiment_arg,
+            "seeds": seeds,
+            "steps": steps,
+            "cwd": str(Path.cwd().resolve()),
+            "tasks": len(_tasks(exp)),
+        }
+        saved: dict = {}
+        note = ""
+        if resume:
+            done = RunStore(out)
+            if store.manifest() is not None:
+                store.check(exp_hash, manifest["code_hash"], "--resume")
+                saved = store.load(exp_hash)
+            elif done.manifest() is not None:  # a finished run: resuming redoes nothing
+                done.check(exp_hash, manifest["code_hash"], "--resume")
+                saved = done.load(exp_hash)
+            else:
+                note = f"nothing saved in {store.path}; running all runs"
+            saved = {t: saved[t] for t in _tasks(exp) if t in saved}
+            if not note:
+                note = f"resuming: {len(saved)} of {manifest['tasks']} runs saved in {store.path}"
+        elif store.manifest() is not None and store.run_files():
+            note = (
+                f"starting over: the {len(store.run_files())} runs saved in {store.path} are"
+                " dropped (--resume reuses them)"
+            )
+        if isinstance(runner, DaskExecutor):
+            runner.connect()  # an unreachable scheduler fails now, before anything is written
+        return cls(exp, out, runner, store, saved, manifest, quiet, note)
+
+    def describe(self) -> str:
+        """The executor, for the status line."""
+        return self.executor.describe()
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            print(f"scc-opt: {text}", file=sys.stderr)
+
+    def run(self) -> list[dict]:
+        """Compute the missing runs, saving each as it completes; all results in order."""
+        from .experiments import run_experiment
+
+        if self.note:
+            self._say(self.note)
+        self.store.create(self.manifest, keep_runs=bool(self.saved))
+        if self.saved and not all(f.exists() for f in self._saved_files()):
+            for result in self.saved.values():  # saved in the results folder: copy them over
+                self.store.save(result, self.hash)
+        total = self.manifest["tasks"]
+        progress = Progress(total, done=len(self.saved), enabled=None if not self.quiet else False)
+        try:
+            return run_experiment(
+                self.exp,
+                executor=self.executor,
+                progress=progress,
+                saved=self.saved,
+                on_result=lambda r: self.store.save(r, self.hash),
+            )
+        except BaseException:
+            progress.close()
+            n = len(self.store.run_files())
+            if n == 0:
+                self.store.remove()  # nothing to resume
+            else:
+                self._say(
+                    f"{n} of {total} runs are saved in {self.store.path}; run the same command"
+                    " with --resume to compute only the missing ones"
+                )
+            raise
+        finally:
+            progress.close()
+            if isinstance(self.executor, DaskExecutor):
+                self.executor.close()
+
+    def _saved_files(self):
+        return [self.store._file(r, s) for r, s in self.saved]
+
+    def save_into(self, folder: Path) -> None:
+        """``write_outputs`` hook: copy the manifest and the saved runs into ``folder``."""
+        self.store.copy_to(Path(folder), _tasks(self.exp))
+
+    def finish(self) -> None:
+        """Remove the work folder (the results folder now has the runs)."""
+        self.store.remove()
+
+
+def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
+    """Rewrite ``report.md`` and the figures of a results folder from its saved runs.
+
+    Nothing is computed again. The experiment is reloaded from the file it was run from
+    (in the folder it was run in) and must still have the fingerprint of the saved runs.
+
+    Parameters
+    ----------
+    results_dir : Path
+        A folder written by ``scc-opt run``.
+    figures : bool
+        Also redraw the PNG figures.
+
+    Returns
+    -------
+    Path
+        ``results_dir``.
+
+    Raises
+    ------
+    ConfigError
+        Not a results folder with saved runs, the experiment file is gone or changed, or
+        runs are missing.
+    """
+    from .experiments import load_experiment, summarize
+    from .report import _figures, render_report
+
+    out = Path(results_dir)
+    store = RunStore(out)
+    doc = store.manifest()
+    if not out.is_dir() or doc is None:
+        raise ConfigError(
+            f"not a results folder with saved runs (no {store.manifest_path.name}; folders"
+            " written by an older scc-opt have none: run the experiment again)",
+            source=str(out),
+        )
+    cwd = Path(doc.get("cwd") or ".")
+    with contextlib.chdir(cwd) if cwd.is_dir() else contextlib.nullcontext():
+        exp = load_experiment(doc["experiment"], seeds=doc.get("seeds"), steps=doc.get("steps"))
+    if experiment_hash(exp) != doc["experiment_hash"]:
+        raise ConfigError(
+            f"{doc['experiment']} changed since the runs were made (hash"
+            f" {experiment_hash(exp)[:12]}, saved {doc['experiment_hash'][:12]}); run it again",
+            source=str(out),
+        )
+    saved = store.load(doc["experiment_hash"])
+    tasks = _tasks(exp)
+    missing = [t for t in tasks if t not in saved]
+    if missing:
+        raise ConfigError(
+            f"{len(missing)} of {len(tasks)} saved runs are missing or unreadable in"
+            f" {store.runs} (first: row {missing[0][0]}, seed {missing[0][1]})",
+            source=str(out),
+        )
+    results = [saved[t] for t in tasks]
+    summary = summarize(exp, results)
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.report-", dir=out.parent) as tmp:
+        names = _figures(Path(tmp), exp, summary, results) if figures else []
+        Path(tmp, "report.md").write_text(render_report(exp, summary, names))
+        for name in [*names, "report.md"]:
+            os.replace(Path(tmp, name), out / name)
+    return out
