@@ -2,6 +2,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -100,3 +101,20 @@ def test_broken_entry_point_names_it(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "plugin planner 'broken-ep' (entry point 'gone_pkg:Gone')" in err
     assert "cannot import module 'gone_pkg'" in err and "Traceback" not in err
+
+
+def test_readme_plugin_example_runs_through_the_cli(tmp_path, monkeypatch, capsys):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (code,) = [b for b in re.findall(r"```python\n(.*?)```", readme, re.S) if "HoldK" in b]
+    (tmp_path / "site" / "my_planners").mkdir(parents=True)
+    (tmp_path / "site" / "my_planners" / "__init__.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    pl = write_planner(tmp_path / "hold.toml", "my_planners:HoldK", k=8)
+    out = tmp_path / "out"
+    assert run_cli("run", _experiment(tmp_path, [pl]), "--out", out, "--no-figures") == 0
+    (row,) = _rows(out)
+    assert row["mean_subcarriers"] == 8 and row["status_counts"] == {"closed_form": 2 * 12}
+    assert row["control_cost"]["mean"] < 1e4  # it tracks: the greedy baseline is ~3e3 here
+    write_planner(tmp_path / "hold.toml", "my_planners:HoldK", k=0)
+    assert run_cli("run", _experiment(tmp_path, [pl]), "--out", out) == 2
+    assert "k must be an integer in 1..64" in capsys.readouterr().err
