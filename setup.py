@@ -7,6 +7,7 @@ the same folders into the sdist, so a wheel built from the sdist has them too. A
 install reads the checkout's folders directly. All other metadata is in ``pyproject.toml``.
 """
 
+import shutil
 from pathlib import Path
 
 from setuptools import setup
@@ -32,6 +33,8 @@ class build_py_with_configs(build_py):
         super().run()
         if self.editable_mode:  # editable installs read the checkout's folders
             return
+        # a build folder reused from an earlier build may hold configs deleted since
+        shutil.rmtree(Path(self.build_lib, "scc_opt", "_data"), ignore_errors=True)
         for src, dst in self._config_files():
             self.mkpath(str(dst.parent))
             self.copy_file(str(src), str(dst))
