@@ -36,6 +36,7 @@ _EXPORTS = {
     "load_scenario": "model",
     "Plan": "planning",
     "Planner": "planning",
+    "PlannerOptions": "planning",
     "PlannerSpec": "planning",
     "load_planner": "planning",
     "load_planner_spec": "planning",
@@ -72,6 +73,7 @@ __all__ = [
     "GoalPrior",
     "Plan",
     "Planner",
+    "PlannerOptions",
     "PlannerSpec",
     "Run",
     "Scenario",
@@ -114,6 +116,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from .planning import (
         Plan,
         Planner,
+        PlannerOptions,
         PlannerSpec,
         load_planner,
         load_planner_spec,

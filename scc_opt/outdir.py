@@ -39,12 +39,22 @@ from pathlib import Path
 from .errors import ConfigError
 from .validation import as_path
 
-__all__ = ["MARKER", "OUTPUT_NAMES", "OutputDir", "inspect_output_dir", "install_outputs"]
+__all__ = [
+    "MARKER",
+    "OUTPUT_NAMES",
+    "SAVED_RUNS",
+    "OutputDir",
+    "inspect_output_dir",
+    "install_outputs",
+]
 
 #: The marker file of a results folder.
 MARKER = ".scc-opt-results.json"
+#: The folder of a results folder that holds its saved runs (``scc-opt report`` reads it).
+SAVED_RUNS = "saved-runs"
 #: Every name the tool may write into a results folder (besides the marker).
 OUTPUT_NAMES = (
+    SAVED_RUNS,
     "summary.json",
     "runs.csv",
     "report.md",
@@ -91,9 +101,13 @@ class OutputDir:
 
 
 def _sha256(path: Path) -> str | None:
-    """SHA-256 of a regular file (not a symlink), or None."""
+    """SHA-256 of a regular file (not a symlink), or None. For :data:`SAVED_RUNS` as a real
+    folder: the SHA-256 of its sorted (relative path, file SHA-256) list, None if anything
+    in it is not a folder or a regular file."""
     try:
         st = os.lstat(path)
+        if stat.S_ISDIR(st.st_mode) and path.name == SAVED_RUNS:
+            return _tree_sha256(path)
         if not stat.S_ISREG(st.st_mode):
             return None
         h = hashlib.sha256()
@@ -103,6 +117,32 @@ def _sha256(path: Path) -> str | None:
         return h.hexdigest()
     except OSError:
         return None
+
+
+def _tree_sha256(folder: Path) -> str | None:
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for d in dirs:
+            if os.path.islink(os.path.join(root, d)):
+                return None
+        for f in sorted(files):
+            p = Path(root) / f
+            if not stat.S_ISREG(os.lstat(p).st_mode):
+                return None
+            digest = _sha256(p)
+            if digest is None:
+                return None
+            h.update(f"{p.relative_to(folder).as_posix()}\0{digest}\n".encode())
+    return h.hexdigest()
+
+
+def _remove(path: Path) -> None:
+    """Remove one of the tool's outputs (a file, or the saved-runs folder)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        os.unlink(path)
 
 
 def _read_marker(folder: Path) -> dict[str, list[str]] | None:
@@ -177,9 +217,12 @@ def inspect_output_dir(out_dir: str | os.PathLike, force: bool = False) -> Outpu
             others.append(name)
             continue
         p = out / name
-        if p.is_dir() and not p.is_symlink():
+        if p.is_dir() and not p.is_symlink() and name != SAVED_RUNS:
             raise _refuse(f"{p} is a folder: refusing to replace it")
         digest = _sha256(p)
+        if name == SAVED_RUNS and not (listed and digest in listed.get(name, ())):
+            # never replaced unless the marker lists it unchanged, even with --force
+            raise _refuse(f"{p} is not the tool's unchanged saved runs: refusing to replace it")
         if listed is not None and digest is not None and digest in listed.get(name, ()):
             owned[name] = digest
         else:
@@ -299,7 +342,7 @@ def _swap(tmp: Path, out: Path, owned: dict[str, str]) -> None:
     for name, digest in owned.items():  # remove only what is still the tool's file
         if _sha256(old / name) == digest:
             with contextlib.suppress(OSError):
-                os.unlink(old / name)
+                _remove(old / name)
     with contextlib.suppress(OSError):
         os.unlink(old / MARKER)
     try:
@@ -317,9 +360,15 @@ def _update(tmp: Path, out: Path, target: OutputDir, new: dict[str, str], info: 
     interim.write_text(_marker_text(pending, info))
     os.replace(interim, out / MARKER)  # covers old and new contents while files move
     for name in new:
-        os.replace(tmp / name, out / name)
+        if name == SAVED_RUNS and os.path.isdir(out / name):  # a folder: move the old aside
+            aside = out / f".{name}.old-{tmp.name[-8:]}"
+            os.rename(out / name, aside)
+            os.rename(tmp / name, out / name)
+            shutil.rmtree(aside, ignore_errors=True)  # ours: its hash matched the marker
+        else:
+            os.replace(tmp / name, out / name)
     for name, digest in target.owned.items():
         if name not in new and _sha256(out / name) == digest:
-            os.unlink(out / name)
+            _remove(out / name)
     os.replace(tmp / MARKER, out / MARKER)
     os.rmdir(tmp)

@@ -12,13 +12,14 @@ import csv
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ConfigError
 from .experiments import Experiment
-from .outdir import MARKER, OUTPUT_NAMES, inspect_output_dir, install_outputs
+from .outdir import MARKER, OUTPUT_NAMES, SAVED_RUNS, inspect_output_dir, install_outputs
 from .validation import as_path
 
 __all__ = [
@@ -388,6 +389,7 @@ def write_outputs(
     results: list[dict],
     figures: bool = True,
     force: bool = False,
+    extra: Callable[[Path], None] | None = None,
 ) -> Path:
     """Write all outputs into ``out_dir`` (see :mod:`scc_opt.outdir` for what is replaced).
 
@@ -401,6 +403,10 @@ def write_outputs(
     force : bool
         Write into a non-empty folder the tool does not own (only files with
         the tool's output names are overwritten there).
+    extra : callable, optional
+        ``extra(folder)`` adds the saved runs to the new results (into
+        ``folder / SAVED_RUNS``, see :mod:`scc_opt.session`) before they are moved
+        into place.
 
     Returns
     -------
@@ -413,7 +419,12 @@ def write_outputs(
         (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
         _write_csv(tmp / "runs.csv", exp, results)
         (tmp / "report.md").write_text(render_report(exp, summary, figs))
-        return ["summary.json", "runs.csv", "report.md", *figs]
+        names = ["summary.json", "runs.csv", "report.md", *figs]
+        if extra is not None:
+            extra(tmp)
+            if (tmp / SAVED_RUNS).is_dir():
+                names.append(SAVED_RUNS)
+        return names
 
     from . import __version__
 

@@ -191,3 +191,23 @@ def test_a_failing_write_creates_no_parent(tmp_path, monkeypatch, capsys):
     assert run("run", "smoke", "--out", out, "--no-figures", "--steps", 3) == 2
     assert "No space left" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_saved_runs_folder_is_owned_through_the_marker(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ("run", "smoke", "--out", out, "--no-figures", "--steps", 3, "--seeds", 1)
+    assert run(*args) == 0
+    marker = json.loads((out / ".scc-opt-results.json").read_text())
+    assert "saved-runs" in marker["files"]
+    assert len(list((out / "saved-runs" / "runs").glob("r*.json"))) == 4
+    (out / "thesis.tex").write_text("mine")
+    assert run(*args) == 0  # the tool's own saved runs are replaced, the user's file kept
+    assert (out / "thesis.tex").read_text() == "mine"
+    assert run("report", out, "--no-figures") == 0
+    # a changed saved-runs folder is not the tool's any more: refused, even with --force
+    (out / "saved-runs" / "notes.txt").write_text("also mine")
+    capsys.readouterr()
+    assert run(*args) == 2
+    assert "saved-runs is not the tool's unchanged saved runs" in capsys.readouterr().err
+    assert run(*args, "--force") == 2
+    assert (out / "saved-runs" / "notes.txt").read_text() == "also mine"
