@@ -24,20 +24,18 @@ from ..solution import QPSolution
 __all__ = ["CvxpyBackend"]
 
 
-def _rows(c, expr_of_t, N):
-    """cvxpy constraints ``lower <= c @ z_t <= upper`` for ``t = 0..N-1``."""
+def _rows(c, expr):
+    """cvxpy constraints ``lower <= expr <= upper`` on the vector ``expr`` (N,) of
+    ``c @ z_t`` over the steps (one vectorised constraint per side)."""
     import cvxpy as cp
 
+    if np.isfinite(c.upper) and c.lower == -c.upper:
+        return [cp.abs(expr) <= c.upper]
     out = []
-    for t in range(N):
-        e = expr_of_t(t)
-        if np.isfinite(c.upper) and c.lower == -c.upper:
-            out.append(cp.abs(e) <= c.upper)
-            continue
-        if np.isfinite(c.upper):
-            out.append(e <= c.upper)
-        if np.isfinite(c.lower):
-            out.append(e >= c.lower)
+    if np.isfinite(c.upper):
+        out.append(expr <= c.upper)
+    if np.isfinite(c.lower):
+        out.append(expr >= c.lower)
     return out
 
 
@@ -84,19 +82,11 @@ class CvxpyBackend:
                 means.append(mu)
         else:
             means = [E[t] + self.xd[t] for t in range(N)]
+        Mu = cp.vstack(means) if d.efe else E + self.xd  # planned means (N, 4)
+        dU = cp.vstack([U[0] - self.u_prev, U[1:] - U[:-1]]) if N > 1 else U - self.u_prev[None, :]
         for c in d.constraints:
-            if c.on == "u":
-                cons += _rows(c, lambda t, c=c: U[t] @ c.coeff, N)
-            elif c.on == "du":
-                cons += _rows(
-                    c,
-                    lambda t, c=c: (U[t] - (self.u_prev if t == 0 else U[t - 1])) @ c.coeff,
-                    N,
-                )
-            elif c.on == "x":
-                cons += _rows(c, lambda t, c=c: means[t] @ c.coeff, N)
-            else:  # "dx"
-                cons += _rows(c, lambda t, c=c: (means[t] - self.xd[t]) @ c.coeff, N)
+            z = {"u": U, "du": dU, "x": Mu, "dx": Mu - self.xd}[c.on]
+            cons += _rows(c, z @ c.coeff)
         self.joint = joint
         if joint is not None:
             jcost, jcons = joint.attach(N)
