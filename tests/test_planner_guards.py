@@ -172,3 +172,77 @@ def test_random_beliefs_into_shipped_planners(name, belief):
     assert 1 <= lo <= plan.k_next <= hi <= K
     assert plan.k_sequence.dtype.kind == "i"
     assert np.all((plan.k_sequence >= lo) & (plan.k_sequence <= hi))
+
+
+# ------------------------------------------------------------------ constrained, ill-conditioned
+LIMITS = dict(a_max=2.0, alpha_max=0.05, da_max=1.0, dalpha_max=0.04, rho_min=90.0, v_rho_max=6.0)
+
+
+def _dense_constrained_kkt(sc, m, W, step, N, objective, U, u_prev):
+    """Independent KKT residual of ``U`` for the dense QP of ``dense_solution`` with the rows
+    of ``LIMITS`` built here: multipliers of the active rows by non-negative least squares."""
+    from scipy.optimize import nnls
+
+    d, g = sc.dynamics, sc.goal
+    A, B, Q = d.A, d.B, d.Q
+    Phi = np.vstack([np.linalg.matrix_power(A, t + 1) for t in range(N)])
+    G = np.zeros((4 * N, 2 * N))
+    Lam = np.zeros((4 * N, 4 * N))
+    for t in range(N):
+        for j in range(t + 1):
+            Ap = np.linalg.matrix_power(A, t - j)
+            G[4 * t : 4 * t + 4, 2 * j : 2 * j + 2] = Ap @ B
+            Lam[4 * t : 4 * t + 4, 4 * j : 4 * j + 4] = Ap
+    Qbig = np.kron(np.eye(N), g.Q_goal)
+    Xd = sc.desired(np.arange(step + 1, step + N + 1)).ravel()
+    if objective == "efe":
+        Wt = np.linalg.inv(
+            Phi @ W @ Phi.T + Lam @ np.kron(np.eye(N), Q) @ Lam.T + np.linalg.inv(Qbig)
+        )
+    else:
+        Wt = Qbig
+    H = G.T @ Wt @ G + np.kron(np.eye(N), g.R_goal)
+    f = G.T @ Wt @ (Phi @ m - Xd)
+    rows, rhs = [], []
+    D = np.eye(2 * N) - np.eye(2 * N, k=-2)  # rate: u_t - u_{t-1}
+    d0 = np.zeros(2 * N)
+    d0[:2] = u_prev
+    for sgn in (1.0, -1.0):
+        for c, lim in ((0, LIMITS["a_max"]), (1, LIMITS["alpha_max"])):
+            rows += [sgn * np.eye(2 * N)[c::2]]
+            rhs += [np.full(N, lim)]
+        for c, lim in ((0, LIMITS["da_max"]), (1, LIMITS["dalpha_max"])):
+            rows += [sgn * D[c::2]]
+            rhs += [lim + sgn * d0[c::2]]
+        rows += [sgn * G[2::4]]  # v_rho of the planned mean
+        rhs += [LIMITS["v_rho_max"] - sgn * (Phi @ m)[2::4]]
+    rows += [-G[0::4]]  # rho >= rho_min
+    rhs += [-LIMITS["rho_min"] + (Phi @ m)[0::4]]
+    Ac, bc = np.vstack(rows), np.concatenate(rhs)
+    u = U.ravel()
+    grad = H @ u + f
+    slack = bc - Ac @ u
+    act = slack <= 1e-7 * np.maximum(1.0, np.abs(bc))
+    z = nnls(Ac[act].T, -grad)[0] if act.any() else np.zeros(0)
+    stat = np.abs(grad + Ac[act].T @ z).max() / max(1.0, np.abs(grad).max(), np.abs(f).max())
+    return max(stat, max(0.0, -slack.min()) / max(1.0, np.abs(bc).max()))
+
+
+@pytest.mark.parametrize("eps", [1e-2, 1e-4, 1e-6, 1e-8])
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+def test_ill_conditioned_constrained_optimal_is_a_kkt_point(objective, backend, eps):
+    sc = load_scenario("paper", Q=(eps * Q_PAPER).tolist())
+    planner = load_planner("efe-n10", sc, backend=backend, objective=objective, **LIMITS)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        step = int(rng.integers(0, 600))
+        b0 = random_belief(rng, sc, step)
+        b = Belief(b0.mean, eps * b0.cov)
+        planner.reset()
+        plan = planner.plan(b, step)
+        assert np.all(np.isfinite(plan.u_sequence))
+        if plan.status == "optimal":
+            r = _dense_constrained_kkt(sc, b.mean, b.cov, step, 10, objective, plan.u_sequence,
+                                       np.zeros(2))  # fmt: skip
+            assert r <= 1e-6, r

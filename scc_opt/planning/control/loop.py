@@ -96,6 +96,11 @@ class ControlLoop:
                 pol = polish(data, U, act_tol=tol)
                 if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
                     return pol[0].reshape(U.shape), "optimal", "polished"
+            # no active set found near the point: a small KKT residual does not rule out an
+            # error of sqrt(mu) along flat directions, so solve it exactly instead
+            alt = self.exact.solve(m, W, xd, self.u_prev)
+            if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
+                return alt.u, "optimal", "resolved:daqp"
         if kkt_residual(data, U, sol.duals) <= KKT_TOL:
             return U, "optimal", None
         pol = polish(data, U)
