@@ -39,8 +39,8 @@ def main():
             b = Belief(run.means[t], run.covs[t])
             xd = planner.control.desired.window(t)
             data = cq.fill(b.mean, b.cov, xd, np.zeros(2))
-            plan_t.append(best(lambda b=b, t=t: planner.plan(b, t)))
-            fill_t.append(best(lambda b=b, xd=xd: cq.fill(b.mean, b.cov, xd, np.zeros(2))))
+            plan_t.append(best(lambda b=b, t=t, p=planner: p.plan(b, t)))
+            fill_t.append(best(lambda b=b, xd=xd, c=cq: c.fill(b.mean, b.cov, xd, np.zeros(2))))
             bare_t.append(best(lambda d=data: cho_solve(cho_factor(d.H), -d.f)))
         p, f, s = (1e6 * np.median(x) for x in (plan_t, fill_t, bare_t))
         print(

@@ -35,6 +35,8 @@ def test_public_names_are_unchanged_and_resolve():
         # added with the planning package split
         "ConstraintSet", "ControlOptions", "StageConstraint", "OneHotOptions", "OneHotPlanner",
         "SensingOptions",
+        # added with user planner plugins
+        "PlannerOptions",
     }  # fmt: skip
     assert set(scc_opt.__all__) == expected and len(scc_opt.__all__) == len(expected)
     from scc_opt import inference, model, simulation
