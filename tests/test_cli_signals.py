@@ -70,7 +70,14 @@ def test_ctrl_c_at_any_moment_exits_130_without_traceback(tmp_path, delay):
     assert p.returncode in (130, -signal.SIGINT), (p.returncode, err)
     if p.returncode == 130:
         assert err.strip().splitlines()[-1] == "scc-opt: interrupted; no results written"
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    # no results folder; at most the work folder of the runs saved so far (for --resume)
+    assert not out.exists()
+    left = list(tmp_path.iterdir())
+    assert left in ([], [tmp_path / ".out.work"]), left
+    if left:
+        work = left[0]
+        assert {p.name for p in work.iterdir()} <= {"run.json", "runs"}
+        assert all(f.name.startswith("r") for f in (work / "runs").iterdir())
 
 
 def test_ctrl_c_during_imports_is_handled(tmp_path, monkeypatch):
