@@ -21,7 +21,7 @@ from scc_opt.bench import shipped_planner_names
 from scc_opt.errors import PlanningError
 
 from .conftest import random_belief
-from .test_qp import BACKENDS, dense_solution
+from .test_qp import BACKENDS, dense_qp, dense_solution
 
 Q_PAPER = np.diag([1e-2, 1e-3, 1e-2, 1e-3])
 UNCONSTRAINED = ["efe-one-step", "efe-n5", "efe-n10", "ce-n10"]
@@ -183,26 +183,7 @@ def _dense_constrained_kkt(sc, m, W, step, N, objective, U, u_prev):
     of ``LIMITS`` built here: multipliers of the active rows by non-negative least squares."""
     from scipy.optimize import nnls
 
-    d, g = sc.dynamics, sc.goal
-    A, B, Q = d.A, d.B, d.Q
-    Phi = np.vstack([np.linalg.matrix_power(A, t + 1) for t in range(N)])
-    G = np.zeros((4 * N, 2 * N))
-    Lam = np.zeros((4 * N, 4 * N))
-    for t in range(N):
-        for j in range(t + 1):
-            Ap = np.linalg.matrix_power(A, t - j)
-            G[4 * t : 4 * t + 4, 2 * j : 2 * j + 2] = Ap @ B
-            Lam[4 * t : 4 * t + 4, 4 * j : 4 * j + 4] = Ap
-    Qbig = np.kron(np.eye(N), g.Q_goal)
-    Xd = sc.desired(np.arange(step + 1, step + N + 1)).ravel()
-    if objective == "efe":
-        Wt = np.linalg.inv(
-            Phi @ W @ Phi.T + Lam @ np.kron(np.eye(N), Q) @ Lam.T + np.linalg.inv(Qbig)
-        )
-    else:
-        Wt = Qbig
-    H = G.T @ Wt @ G + np.kron(np.eye(N), g.R_goal)
-    f = G.T @ Wt @ (Phi @ m - Xd)
+    H, f, Phi, G = dense_qp(sc, m, W, step, N, objective)
     rows, rhs = [], []
     D = np.eye(2 * N) - np.eye(2 * N, k=-2)  # rate: u_t - u_{t-1}
     d0 = np.zeros(2 * N)

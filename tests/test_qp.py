@@ -22,8 +22,9 @@ def make(sc, **kw):
     return EFEPlanner(sc, EFEOptions(**kw))
 
 
-def dense_solution(sc, m, W, step, N, objective="efe", Qf=None):
-    """The dense form (design.md, "The N-step control QP"), in numpy, apart from the planner."""
+def dense_qp(sc, m, W, step, N, objective="efe", Qf=None):
+    """The dense form (design.md, "The N-step control QP"), in numpy, apart from the planner:
+    ``(H, f, Phi, G)`` of ``min 1/2 U'HU + f'U`` with the planned mean ``Phi m + G U``."""
     d, g = sc.dynamics, sc.goal
     A, B, Q = d.A, d.B, d.Q
     Phi = np.vstack([np.linalg.matrix_power(A, t + 1) for t in range(N)])
@@ -48,7 +49,13 @@ def dense_solution(sc, m, W, step, N, objective="efe", Qf=None):
     else:
         Wt = Qbig
     H = G.T @ Wt @ G + Rbig
-    return np.linalg.solve(H, G.T @ Wt @ (Xd - Phi @ m)).reshape(N, 2)
+    return H, G.T @ Wt @ (Phi @ m - Xd), Phi, G
+
+
+def dense_solution(sc, m, W, step, N, objective="efe", Qf=None):
+    """The unconstrained optimum of :func:`dense_qp`, shape (N, 2)."""
+    H, f, _, _ = dense_qp(sc, m, W, step, N, objective, Qf)
+    return np.linalg.solve(H, -f).reshape(N, 2)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
