@@ -75,9 +75,12 @@ class CondensedQP:
             C0 = 0.5 * (C0 + C0.T)
             C0i = np.linalg.inv(C0)
             self.C0i = 0.5 * (C0i + C0i.T)
-            self.C0iG = self.C0i @ G
-            self.C0iPhi = self.C0i @ Phi
+            self.C0iG = self.C0i @ G  # (4N, 2N)
+            self.C0iPhi = self.C0i @ Phi  # (4N, 4)
             self.H0 = G.T @ self.C0iG + self.R_blk
+            # with L = Phi chol(W) = Phi c: L' C0^-1 L = c' P0 c and L' C0^-1 G = c' K0
+            self.P0 = Phi.T @ self.C0iPhi  # (4, 4)
+            self.K0 = self.C0iPhi.T @ G  # (4, 2N)
         else:
             self.Qblk = Qblk
             self.QG = Qblk @ G
@@ -115,15 +118,16 @@ class CondensedQP:
         N = self.d.N
         r = self.Phi @ m - xd.ravel()  # Phi m - X_des (4N,)
         if self.d.efe:
-            L = self.Phi @ np.linalg.cholesky(W)  # (4N, 4)
-            CL = self.C0i @ L
-            M = np.eye(NX) + L.T @ CL  # I + L' C0^-1 L
-            cM = sla.cho_factor(M)
-            KG = CL.T @ self.G  # L' C0^-1 G (4, 2N)
-            H = self.H0 - KG.T @ sla.cho_solve(cM, KG)
-            Sr = self.C0i @ r - CL @ sla.cho_solve(cM, CL.T @ r)  # S^-1 r
-            f = self.G.T @ Sr
-            const = 0.5 * float(r @ Sr)
+            c = np.linalg.cholesky(W)  # W = c c'
+            M = np.eye(NX) + c.T @ self.P0 @ c  # I + L' C0^-1 L >= I
+            Mi = np.linalg.inv(M)
+            KG = c.T @ self.K0  # L' C0^-1 G (4, 2N)
+            MiKG = Mi @ KG
+            H = self.H0 - KG.T @ MiKG  # G' S^-1 G + R (Woodbury)
+            Lr = c.T @ (self.C0iPhi.T @ r)  # L' C0^-1 r (4,)
+            MiLr = Mi @ Lr
+            f = self.C0iG.T @ r - KG.T @ MiLr  # G' S^-1 r
+            const = 0.5 * float(r @ (self.C0i @ r) - Lr @ MiLr)  # 1/2 r' S^-1 r
         else:
             H = self.H0
             f = self.QG.T @ r
@@ -158,6 +162,8 @@ def kkt_residual(data: CondensedData, U, z=None) -> float:
     H, f, A, b = data.H, data.f, data.A, data.b
     Hu = H @ u
     g = Hu + f
+    if b.size == 0:  # stationarity alone
+        return float(np.abs(g).max() / max(1.0, np.abs(Hu).max(), np.abs(f).max()))
     slack = b - A @ u if b.size else np.zeros(0)
     if z is None:
         z = np.zeros(b.size)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg as sla
 
 from ....errors import ConfigError
 from ....model import NU
@@ -70,10 +69,11 @@ class DaqpBackend:
         self._chol_H = None
 
     def _linear_solve(self, H, f):
-        if self._chol_H is not H:  # H0 is one object for ce: factor once
-            self._chol = sla.cho_factor(H, lower=True, check_finite=False)
-            self._chol_H = H if not self.problem.efe else None
-        return -sla.cho_solve(self._chol, f, check_finite=False)
+        if not self.problem.efe:  # ce: H is constant, u = -H^-1 f is one affine map
+            if self._chol is None:
+                self._chol = -np.linalg.inv(self.cq.H0)
+            return self._chol @ f
+        return np.linalg.solve(H, -f)
 
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
         data = self.cq.fill(m, W, xd, u_prev)
