@@ -120,21 +120,20 @@ def _sha256(path: Path) -> str | None:
 
 
 def _tree_sha256(folder: Path) -> str | None:
-    h = hashlib.sha256()
+    """SHA-256 over the sorted lines ``relative/path NUL sha256 NL`` of every file below
+    ``folder``; None if anything there is a link or not a regular file."""
+    lines = []
     for root, dirs, files in os.walk(folder):
-        dirs.sort()
         for d in dirs:
             if os.path.islink(os.path.join(root, d)):
                 return None
-        for f in sorted(files):
+        for f in files:
             p = Path(root) / f
-            if not stat.S_ISREG(os.lstat(p).st_mode):
-                return None
-            digest = _sha256(p)
+            digest = _sha256(p) if stat.S_ISREG(os.lstat(p).st_mode) else None
             if digest is None:
                 return None
-            h.update(f"{p.relative_to(folder).as_posix()}\0{digest}\n".encode())
-    return h.hexdigest()
+            lines.append(f"{p.relative_to(folder).as_posix()}\0{digest}\n")
+    return hashlib.sha256("".join(sorted(lines)).encode()).hexdigest()
 
 
 def _remove(path: Path) -> None:

@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scc_opt import cli
-from scc_opt.outdir import MARKER, OUTPUT_NAMES
+from scc_opt.outdir import MARKER, OUTPUT_NAMES, SAVED_RUNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = 10 if os.environ.get("HYPOTHESIS_PROFILE") == "dev" else 1
@@ -255,7 +255,21 @@ def _owned(folder: Path) -> set[str]:
         if name in OUTPUT_NAMES and p.is_file() and not p.is_symlink():
             if hashlib.sha256(p.read_bytes()).hexdigest() in hashes:
                 owned.add(name)
+        elif name == SAVED_RUNS and p.is_dir() and not p.is_symlink():
+            if _tree_digest(p) in hashes:
+                owned.add(name)
     return owned
+
+
+def _tree_digest(folder: Path) -> str:
+    """The documented tree hash of the saved-runs folder: SHA-256 over its files' sorted
+    ``relative/path NUL sha256 NL`` lines."""
+    lines = sorted(
+        f"{f.relative_to(folder).as_posix()}\0{hashlib.sha256(f.read_bytes()).hexdigest()}\n"
+        for f in folder.rglob("*")
+        if f.is_file()
+    )
+    return hashlib.sha256("".join(lines).encode()).hexdigest()
 
 
 def _valid_marker(folder: Path) -> bool:
@@ -325,6 +339,8 @@ def test_random_out_targets_never_destroy_a_users_file(capsys, targets):
                     replaceable = inside and (
                         p.name in owned or (force and p.name in (*OUTPUT_NAMES, MARKER))
                     )
+                    if real is not None and SAVED_RUNS in owned and real / SAVED_RUNS in p.parents:
+                        continue  # inside the tool's own, unchanged saved runs: replaceable
                     if p.name == MARKER and inside and (force or marked):
                         replaceable = True  # the tool's own marker (or any, with --force)
                     if not replaceable:
