@@ -17,6 +17,7 @@ KKT residual is below 1e-12. Peers that are not installed are skipped with a not
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import time
 
@@ -59,7 +60,7 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
     copts = spec.build(scenario).options.control
     loops = {}
     for name in BACKENDS:
-        loops[name] = ControlLoop(scenario, copts.__class__(**{**_fields(copts), "backend": name}))
+        loops[name] = ControlLoop(scenario, dataclasses.replace(copts, backend=name))
     notes = []
     qp_solve = None
     if importlib.util.find_spec("qpsolvers") is None:
@@ -123,12 +124,6 @@ def compare_backends(planner: str, scenario: Scenario, steps: int = 200, every: 
     n_ref = sum(r is not None for r in refs)
     notes.append(f"{len(beliefs)} beliefs, {n_ref} with a certified reference (KKT <= 1e-12)")
     return rows, notes
-
-
-def _fields(opts):
-    from dataclasses import fields
-
-    return {f.name: getattr(opts, f.name) for f in fields(opts)}
 
 
 def _reference(loop, data, b, xd, u_prev):

@@ -82,7 +82,8 @@ class ControlLoop:
         self.u_prev = np.zeros(NU)
 
     def _certify(self, sol, m, W, xd):
-        """``(U, status, note)`` after the KKT certificate of an ``optimal`` point."""
+        """``(U, status, note, data)`` after the KKT certificate of an ``optimal`` point
+        (``data`` the condensed QP it was checked on)."""
         if self.exact is self.backend:
             data = self.backend.last_data
         else:
@@ -95,22 +96,22 @@ class ControlLoop:
             for tol in (1e-6, 1e-5, 1e-7, 1e-4):  # active-set guesses, tightest slack first
                 pol = polish(data, U, act_tol=tol)
                 if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
-                    return pol[0].reshape(U.shape), "optimal", "polished"
+                    return pol[0].reshape(U.shape), "optimal", "polished", data
             # no active set found near the point: a small KKT residual does not rule out an
             # error of sqrt(mu) along flat directions, so solve it exactly instead
             alt = self.exact.solve(m, W, xd, self.u_prev)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
-                return alt.u, "optimal", "resolved:daqp"
+                return alt.u, "optimal", "resolved:daqp", data
         if kkt_residual(data, U, sol.duals) <= KKT_TOL:
-            return U, "optimal", None
+            return U, "optimal", None, data
         pol = polish(data, U)
         if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
-            return pol[0].reshape(U.shape), "optimal", "polished"
+            return pol[0].reshape(U.shape), "optimal", "polished", data
         if self.exact is not self.backend:
             alt = self.exact.solve(m, W, xd, self.u_prev)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
-                return alt.u, "optimal", "resolved:daqp"
-        return U, "fallback:kkt", None
+                return alt.u, "optimal", "resolved:daqp", data
+        return U, "fallback:kkt", None, data
 
     def solve(self, belief: Belief, step: int) -> ControlResult:
         """Solve and apply the rules of the module docstring."""
@@ -127,10 +128,10 @@ class ControlLoop:
             nan = np.full((N, NU), np.nan)
             msg = f"numerical_error ({type(exc).__name__})"
             sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
-        status, U, note = sol.status, sol.u, None
+        status, U, note, data = sol.status, sol.u, None, None
         finite = bool(np.all(np.isfinite(U)))
         if status == "optimal" and finite:
-            U, status, note = self._certify(sol, m, W, xd)
+            U, status, note, data = self._certify(sol, m, W, xd)
         elif status == "optimal_inaccurate" and finite:
             if sol.violation <= INACCURATE_MAX_VIOLATION:
                 status = "inaccurate"  # reduced tolerances met and feasible: apply it
@@ -150,6 +151,5 @@ class ControlLoop:
             mean, obj = sol.mean, sol.objective
         else:
             mean = planned_means(self.problem.maps, m, U)
-            data = self.exact.cq.fill(m, W, xd, self.u_prev) if note else None
             obj = self.exact.cq.objective(data, U) if note else float("nan")
         return ControlResult(U, status, mean, obj, sol, note)

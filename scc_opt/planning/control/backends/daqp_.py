@@ -65,14 +65,13 @@ class DaqpBackend:
     def reset(self) -> None:
         """Forget the warm start and the cached factorisation."""
         self._sense = np.zeros(self._m, dtype=np.int32)
-        self._chol = None
-        self._chol_H = None
+        self._affine = None  # ce: u = -H0^-1 f, built on first use
 
     def _linear_solve(self, H, f):
         if not self.problem.efe:  # ce: H is constant, u = -H^-1 f is one affine map
-            if self._chol is None:
-                self._chol = -np.linalg.inv(self.cq.H0)
-            return self._chol @ f
+            if self._affine is None:
+                self._affine = -np.linalg.inv(self.cq.H0)
+            return self._affine @ f
         return np.linalg.solve(H, -f)
 
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
