@@ -38,7 +38,7 @@ import numpy as np
 from scipy import stats
 
 from .errors import ConfigError
-from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario
+from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario, resolve_paths
 from .planning.base import OPTIMAL_STATUSES, planner_class
 from .planning.config import PlannerSpec, find_config, load_planner_spec
 from .tomlio import read_toml
@@ -229,7 +229,7 @@ def _parse_top(data: dict, path: Path, src: str) -> dict[str, Any]:
 def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
     """``scenario`` (a name, or a TOML path relative to the experiment) and its overrides."""
     ref = _located(as_str, "scenario", data.get("scenario", "paper"), source=src, max_len=4095)
-    overrides = _table(data, "scenario_overrides", src, {})
+    overrides = resolve_paths(_table(data, "scenario_overrides", src, {}), path.parent)
     try:
         if ref in SCENARIO_NAMES:
             arg: str | Path = ref
@@ -340,6 +340,7 @@ def _build_rows(
     for combo in itertools.product(*(sweep[k] for k in keys)):
         point = dict(zip(keys, combo, strict=True))
         scen_over = {k: v for k, v in point.items() if k in SCENARIO_OVERRIDES}
+        scen_over = resolve_paths(scen_over, Path(src).parent)
         try:
             scen = base.replace(**scen_over) if scen_over else base
         except ConfigError as exc:

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .channel import CHANNELS, RHO_CLAMP, ChannelMap, load_channel_map, path_loss_gain
 from .errors import ConfigError
 from .tomlio import read_toml
 from .validation import (
@@ -33,6 +34,8 @@ from .validation import (
     MAX_MAGNITUDE,
     MAX_STEPS,
     MIN_POSITIVE,
+    as_bool,
+    as_choice,
     as_finite,
     as_int,
     as_path,
@@ -56,6 +59,8 @@ __all__ = [
     "read_toml",
     "SCENARIO_NAMES",
     "SCENARIO_OVERRIDES",
+    "PATH_KEYS",
+    "resolve_paths",
     "NX",
     "NU",
     "NY",
@@ -115,7 +120,7 @@ class Dynamics:
 
 @dataclass(frozen=True, eq=False)
 class SensingModel:
-    r"""TOA/AOA sensing with a CRLB ranging variance.
+    r"""TOA/AOA sensing with a CRLB ranging variance and a channel model.
 
     Parameters
     ----------
@@ -124,12 +129,27 @@ class SensingModel:
     bandwidth_hz : float
         Total bandwidth ``B`` in Hz.
     snr : float
-        Linear SNR ``gamma`` (not stated in the paper; 10 = 10 dB reproduces its
-        sensing cost).
+        Nominal linear SNR ``gamma_0`` (not stated in the paper; 10 = 10 dB reproduces its
+        sensing cost). With ``channel = "constant"`` it is the SNR everywhere.
     sigma_theta_deg : float
-        AOA error standard deviation in degrees.
+        AOA error standard deviation in degrees (at the nominal SNR).
     c : float
         Propagation speed in m/s.
+    channel : {"constant", "path-loss", "map"}
+        How the SNR depends on the position (:mod:`scc_opt.channel`; design.md, "Channel
+        models").
+    path_loss_exponent : float
+        ``n`` in ``gamma_0 (ref_range / rho)^n``, in ``[0, 8]`` (2: uplink in free space,
+        4: a monostatic echo).
+    ref_range : float
+        The range in metres at which the path-loss SNR is ``gamma_0`` (default 100 m, the
+        paper's range, so the paper scenario is the special case ``rho = 100``).
+    channel_map : ChannelMap or path, optional
+        The CKM of ``channel = "map"`` (a TOML file; see :func:`~scc_opt.channel.load_channel_map`).
+        Ignored by the other channels.
+    aoa_scales_with_snr : bool
+        If true the AOA variance scales as ``gamma_0 / gamma(x)`` too (default false: the
+        paper's fixed 5 degrees).
 
     Notes
     -----
@@ -137,8 +157,8 @@ class SensingModel:
 
     .. math::
 
-        R(k)^{-1} = \operatorname{diag}(a s, 1/\sigma_\theta^2), \qquad
-        a = \frac{8\pi^2\gamma B^2}{c^2 K^2}.
+        R(k, x)^{-1} = \operatorname{diag}(a(x) s, 1/\sigma_\theta^2(x)), \qquad
+        a(x) = \frac{8\pi^2\gamma(x) B^2}{c^2 K^2}.
     """
 
     K: int = 64
@@ -146,6 +166,11 @@ class SensingModel:
     snr: float = 10.0
     sigma_theta_deg: float = 5.0
     c: float = SPEED_OF_LIGHT
+    channel: str = "constant"
+    path_loss_exponent: float = 2.0
+    ref_range: float = 100.0
+    channel_map: Any = None
+    aoa_scales_with_snr: bool = False
 
     def __post_init__(self):
         _set(self, "K", as_int("K", self.K, minimum=1, maximum=MAX_K))
@@ -153,16 +178,106 @@ class SensingModel:
         _set(self, "snr", as_positive("snr", self.snr))
         _set(self, "sigma_theta_deg", as_positive("sigma_theta_deg", self.sigma_theta_deg))
         _set(self, "c", as_positive("c", self.c))
+        _set(self, "channel", as_choice("channel", self.channel, CHANNELS))
+        n = as_finite("path_loss_exponent", self.path_loss_exponent)
+        if not 0 <= n <= 8:
+            raise ConfigError(f"expected a number in [0, 8], got {n:g}", "path_loss_exponent")
+        _set(self, "path_loss_exponent", n)
+        ref = as_positive("ref_range", self.ref_range)
+        if not 1e-3 <= ref <= 1e7:
+            raise ConfigError(f"expected a range in [1e-3, 1e7] m, got {ref:g}", "ref_range")
+        _set(self, "ref_range", ref)
+        _set(self, "aoa_scales_with_snr", as_bool("aoa_scales_with_snr", self.aoa_scales_with_snr))
+        cmap = self.channel_map
+        if cmap is not None and not isinstance(cmap, ChannelMap):
+            try:
+                cmap = load_channel_map(as_path("channel_map", cmap))
+            except ConfigError as exc:
+                if exc.source:  # the map file's own error: name the file and its field
+                    raise
+                raise ConfigError(exc.reason, field="channel_map") from None
+            _set(self, "channel_map", cmap)
+        if self.channel == "map" and cmap is None:
+            raise ConfigError(
+                "channel = 'map' needs a channel_map (a TOML file with x, y and offset_db)",
+                field="channel_map",
+            )
 
     @property
-    def info_coeff(self) -> float:
-        """``a`` in ``1/sigma_r^2(k) = a k^2`` (1/m^2)."""
+    def varying(self) -> bool:
+        """True if the SNR depends on the position (any channel but ``"constant"``)."""
+        return self.channel != "constant"
+
+    # -- the channel -------------------------------------------------------------------
+    def snr_at(self, x) -> np.ndarray | float:
+        r"""Linear SNR :math:`\gamma(x)` (not dB): ``x`` (4,) -> float, (n, 4) -> (n,).
+
+        (:attr:`snr` is the nominal value ``gamma_0``, the scenario key.)
+        """
+        x = np.asarray(x, dtype=float)
+        if self.channel == "constant":
+            return self.snr if x.ndim == 1 else np.full(x.shape[0], self.snr)
+        rho, psi = x[..., 0], x[..., 1]
+        gain, _ = path_loss_gain(rho, self.ref_range, self.path_loss_exponent)
+        g = self.snr * gain
+        if self.channel == "map":
+            g = g * 10.0 ** (self.channel_map.offset(rho * np.cos(psi), rho * np.sin(psi)) / 10)
+        return float(g) if x.ndim == 1 else g
+
+    def snr_grad(self, x) -> np.ndarray:
+        r""":math:`\partial\gamma/\partial x`: ``x`` (4,) -> (4,), (n, 4) -> (n, 4).
+
+        Only ``rho`` and ``psi`` enter; with the map offset ``o`` at
+        ``(X, Y) = (rho cos psi, rho sin psi)``,
+        :math:`\partial_\rho\gamma = \gamma(-n/\rho + c\,(o_X\cos\psi + o_Y\sin\psi))`,
+        :math:`\partial_\psi\gamma = \gamma c\rho(-o_X\sin\psi + o_Y\cos\psi)`, with
+        :math:`c = \ln 10 / 10` (and ``-n/rho`` zero where the range is clamped).
+        """
+        x = np.asarray(x, dtype=float)
+        out = np.zeros(x.shape)
+        if self.channel == "constant":
+            return out
+        rho, psi = x[..., 0], x[..., 1]
+        gain, dgain = path_loss_gain(rho, self.ref_range, self.path_loss_exponent)
+        if self.channel == "path-loss":
+            out[..., 0] = self.snr * dgain
+            return out
+        c, s = np.cos(psi), np.sin(psi)
+        X, Y = rho * c, rho * s
+        m = 10.0 ** (self.channel_map.offset(X, Y) / 10)
+        ox, oy = self.channel_map.offset_grad(X, Y)
+        db = math.log(10.0) / 10.0
+        out[..., 0] = self.snr * (dgain * m + gain * m * db * (ox * c + oy * s))
+        out[..., 1] = self.snr * gain * m * db * rho * (-ox * s + oy * c)
+        return out
+
+    @property
+    def nominal_info_coeff(self) -> float:
+        """``a`` at the nominal SNR (1/m^2): ``8 pi^2 gamma_0 B^2 / (c^2 K^2)``."""
         return 8 * math.pi**2 * self.snr * self.bandwidth_hz**2 / (self.c**2 * self.K**2)
+
+    def info_coeff(self, x=None) -> np.ndarray | float:
+        """``a(x)`` in ``1/sigma_r^2(k, x) = a(x) k^2`` (1/m^2); ``x`` None -> nominal."""
+        a0 = self.nominal_info_coeff
+        if x is None or self.channel == "constant":
+            if x is None or np.ndim(x) == 1:
+                return a0
+            return np.full(np.shape(x)[0], a0)
+        return a0 * self.snr_at(x) / self.snr
 
     @property
     def sigma_theta2(self) -> float:
-        """AOA variance in rad^2."""
+        """AOA variance in rad^2 at the nominal SNR."""
         return math.radians(self.sigma_theta_deg) ** 2
+
+    def aoa_variance(self, x=None) -> np.ndarray | float:
+        """AOA variance at ``x`` (rad^2): :attr:`sigma_theta2`, times ``gamma_0 / gamma(x)``
+        with ``aoa_scales_with_snr``."""
+        st2 = self.sigma_theta2
+        if x is None or not (self.aoa_scales_with_snr and self.varying):
+            return st2 if x is None or np.ndim(x) == 1 else np.full(np.shape(x)[0], st2)
+        g = self.snr_at(x)
+        return st2 * self.snr / g
 
     def check_k(self, k, field_name: str = "k") -> None:
         """Raise :class:`ConfigError` unless every entry of ``k`` is in ``[1, K]``."""
@@ -170,22 +285,23 @@ class SensingModel:
         if not np.all(np.isfinite(arr)) or np.any(arr < 1) or np.any(arr > self.K):
             raise ConfigError(f"expected subcarriers in 1..{self.K}, got {k!r}", field=field_name)
 
-    def sigma_r2(self, k) -> np.ndarray | float:
-        """Ranging variance ``sigma_r^2(k)`` in m^2 (k may be real for relaxations)."""
+    def sigma_r2(self, k, x=None) -> np.ndarray | float:
+        """Ranging variance ``sigma_r^2(k, x)`` in m^2 (k may be real for relaxations)."""
         self.check_k(k)
-        return 1.0 / (self.info_coeff * np.asarray(k, dtype=float) ** 2)
+        return 1.0 / (self.info_coeff(x) * np.asarray(k, dtype=float) ** 2)
 
-    def R(self, k: float) -> np.ndarray:
-        """Measurement covariance ``R(k)``, shape (2, 2)."""
-        return np.diag([float(self.sigma_r2(k)), self.sigma_theta2])
+    def R(self, k: float, x=None) -> np.ndarray:
+        """Measurement covariance ``R(k, x)`` at one state ``x`` (4,) (default nominal),
+        shape (2, 2)."""
+        return np.diag([float(self.sigma_r2(k, x)), float(self.aoa_variance(x))])
 
-    def R_chol_diag(self, k: float) -> np.ndarray:
-        """Standard deviations ``sqrt(diag R(k))``, shape (2,)."""
-        return np.sqrt(np.array([float(self.sigma_r2(k)), self.sigma_theta2]))
+    def R_chol_diag(self, k: float, x=None) -> np.ndarray:
+        """Standard deviations ``sqrt(diag R(k, x))``, shape (2,)."""
+        return np.sqrt(np.array([float(self.sigma_r2(k, x)), float(self.aoa_variance(x))]))
 
-    def log_det_R(self, k) -> np.ndarray | float:
-        r""":math:`\log\det R(k) = \log\sigma_r^2(k) + \log\sigma_\theta^2`."""
-        return np.log(self.sigma_r2(k)) + math.log(self.sigma_theta2)
+    def log_det_R(self, k, x=None) -> np.ndarray | float:
+        r""":math:`\log\det R(k, x) = \log\sigma_r^2(k, x) + \log\sigma_\theta^2(x)`."""
+        return np.log(self.sigma_r2(k, x)) + np.log(self.aoa_variance(x))
 
     def measurement_structure(self) -> MeasurementStructure:
         """Which measurement the subcarriers act on (design.md, "Sensing model")."""
@@ -337,27 +453,33 @@ class Scenario:
         lo, hi = MIN_POSITIVE, MAX_MAGNITUDE
         bounds = f"[{fmt_limit(lo)}, {fmt_limit(hi)}]"
         try:
-            a = sens.info_coeff
+            a = sens.nominal_info_coeff
         except (OverflowError, ZeroDivisionError):
             a = math.inf
-        var_far = 1.0 / a if a > 0 else math.inf  # sigma_r^2(1), the largest
-        var_near = var_far / sens.K**2  # sigma_r^2(K), the smallest
+        g_lo, g_hi = self._gain_range()  # gamma(x) / gamma_0 over every position
+        var_far = 1.0 / (a * g_lo) if a > 0 else math.inf  # sigma_r^2(1), the largest
+        var_near = 1.0 / (a * g_hi * sens.K**2)  # sigma_r^2(K), the smallest
         if not (lo <= var_near and var_far <= hi):
+            where = " and positions" if sens.varying else ""
             raise ConfigError(
                 f"the ranging variance sigma_r^2(k) = c^2 / (8 pi^2 snr (k/K)^2 B^2) spans"
-                f" {var_near:.3g} .. {var_far:.3g} m^2 over k in 1..{sens.K}, outside {bounds}"
-                " (check snr, bandwidth_hz, c and K)",
+                f" {var_near:.3g} .. {var_far:.3g} m^2 over k in 1..{sens.K}{where}, outside"
+                f" {bounds} (check snr, bandwidth_hz, c, K and the channel)",
                 field="snr",
             )
         try:
             st2 = sens.sigma_theta2
         except OverflowError:
             st2 = math.inf
-        if not lo <= st2 <= hi:
+        st2_hi = st2 / g_lo if sens.aoa_scales_with_snr else st2
+        st2_lo = st2 / g_hi if sens.aoa_scales_with_snr else st2
+        if not (lo <= st2_lo and st2_hi <= hi):
             raise ConfigError(
-                f"the AOA variance (sigma_theta in rad)^2 = {st2:.3g} is outside {bounds}",
+                f"the AOA variance (sigma_theta in rad)^2 = {st2:.3g} (spanning"
+                f" {st2_lo:.3g} .. {st2_hi:.3g} over positions) is outside {bounds}",
                 field="sigma_theta_deg",
             )
+        var_far = 1.0 / a if a > 0 else math.inf  # nominal, for the Kalman check below
         js = self.sensing_cost(np.arange(1, sens.K + 1))
         if not (np.all(np.isfinite(js)) and np.abs(js).max() <= hi):
             raise ConfigError(
@@ -395,6 +517,18 @@ class Scenario:
                     field="W0",
                 )
 
+    def _gain_range(self) -> tuple[float, float]:
+        """Bounds on ``gamma(x) / gamma_0`` over all positions (the clamps of the channel)."""
+        sens = self.sensing
+        if not sens.varying:
+            return 1.0, 1.0
+        n = sens.path_loss_exponent
+        g_lo, g_hi = RHO_CLAMP[1] ** -n, RHO_CLAMP[0] ** -n
+        if sens.channel == "map":
+            o_lo, o_hi = sens.channel_map.range_db
+            g_lo, g_hi = g_lo * 10 ** (o_lo / 10), g_hi * 10 ** (o_hi / 10)
+        return g_lo, g_hi
+
     # -- named scenarios ---------------------------------------------------------------
     @classmethod
     def paper(cls) -> Scenario:
@@ -416,10 +550,11 @@ class Scenario:
         e = x - self.desired(step)
         return float(e @ self.goal.Q_goal @ e + u @ self.goal.R_goal @ u)
 
-    def sensing_cost(self, k) -> np.ndarray | float:
-        """``J_s(k) = alpha k^2 + beta log det R(k)`` (vectorised over ``k``)."""
+    def sensing_cost(self, k, x=None) -> np.ndarray | float:
+        """``J_s(k, x) = alpha k^2 + beta log det R(k, x)`` (vectorised over ``k``; ``x``
+        (4,) a state, default the nominal channel)."""
         k = np.asarray(k, dtype=float)
-        return self.goal.alpha * k**2 + self.goal.beta * self.sensing.log_det_R(k)
+        return self.goal.alpha * k**2 + self.goal.beta * self.sensing.log_det_R(k, x)
 
     def sensing_cost_s(self, s, info_coeff=None) -> np.ndarray | float:
         r"""``J_s`` in ``s = k^2`` coordinates (design.md, "Sensing model"):
@@ -431,13 +566,15 @@ class Scenario:
         g = self.goal
         return g.alpha * s - g.beta * np.log(s) + self.sensing_cost_s_const(info_coeff)
 
-    def sensing_cost_s_const(self, info_coeff=None) -> np.ndarray | float:
-        r"""The constant :math:`\beta(\log\sigma_\theta^2 - \log a)` of :meth:`sensing_cost_s`."""
-        a = self.sensing.info_coeff if info_coeff is None else info_coeff
-        log_s2 = math.log(self.sensing.sigma_theta2)
-        if np.ndim(a) == 0:
-            return self.goal.beta * (log_s2 - math.log(float(a)))
-        return self.goal.beta * (log_s2 - np.log(np.asarray(a, dtype=float)))
+    def sensing_cost_s_const(self, info_coeff=None, aoa_variance=None) -> np.ndarray | float:
+        r"""The constant :math:`\beta(\log\sigma_\theta^2 - \log a)` of :meth:`sensing_cost_s`
+        (``aoa_variance`` default the nominal :math:`\sigma_\theta^2`; either may be an
+        array)."""
+        a = self.sensing.nominal_info_coeff if info_coeff is None else info_coeff
+        st2 = self.sensing.sigma_theta2 if aoa_variance is None else aoa_variance
+        if np.ndim(a) == 0 and np.ndim(st2) == 0:
+            return self.goal.beta * (math.log(float(st2)) - math.log(float(a)))
+        return self.goal.beta * (np.log(np.asarray(st2, float)) - np.log(np.asarray(a, float)))
 
     def k_star(self, k_min: int = 1, k_max: int | None = None) -> int:
         """Paper's sensing rule: ``argmin_{k in k_min..k_max} J_s(k)`` (smallest k on ties;
@@ -457,6 +594,11 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
     "Q_goal": ("goal", "Q_goal"),
     "R_goal": ("goal", "R_goal"),
     "snr": ("sensing", "snr"),
+    "channel": ("sensing", "channel"),
+    "path_loss_exponent": ("sensing", "path_loss_exponent"),
+    "ref_range": ("sensing", "ref_range"),
+    "channel_map": ("sensing", "channel_map"),
+    "aoa_scales_with_snr": ("sensing", "aoa_scales_with_snr"),
     "K": ("sensing", "K"),
     "bandwidth_hz": ("sensing", "bandwidth_hz"),
     "sigma_theta_deg": ("sensing", "sigma_theta_deg"),
@@ -474,6 +616,23 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
 }
 
 SCENARIO_NAMES = {"paper": Scenario.paper, "paper-as-written": Scenario.paper_as_written}
+
+
+#: Scenario keys that name a file, resolved relative to the file that names them.
+PATH_KEYS = ("channel_map",)
+
+
+def resolve_paths(overrides: dict[str, Any], base_dir: Path | None) -> dict[str, Any]:
+    """``overrides`` with each relative path of :data:`PATH_KEYS` joined to ``base_dir``
+    (the folder of the file that names it); other values unchanged."""
+    if base_dir is None:
+        return overrides
+    out = dict(overrides)
+    for key in PATH_KEYS:
+        v = out.get(key)
+        if isinstance(v, str) and v and "\0" not in v and not Path(v).is_absolute():
+            out[key] = str(base_dir / v)
+    return out
 
 
 def _apply_overrides(base: Scenario, overrides: dict[str, Any], source: str | None) -> Scenario:
@@ -544,5 +703,6 @@ def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
             source=str(path),
         )
     data.setdefault("name", path.stem)
+    data = resolve_paths(data, path.parent)
     scen = _apply_overrides(SCENARIO_NAMES[base_name](), data, source=str(path))
     return _apply_overrides(scen, overrides, source="argument") if overrides else scen

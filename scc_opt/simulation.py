@@ -4,13 +4,17 @@ Per step ``t = 0 .. T-1`` with posterior ``b_t = N(m_t, W_t)`` (``b_0 = N(x_0, W
 
 1. ``plan = planner.plan(b_t, t)`` gives ``u_t`` and ``k_{t+1}``;
 2. ``x_{t+1} = A x_t + B u_t + w_t``; add ``J_c(x_{t+1}, u_t)`` (against ``x_des(t+1)``);
-3. ``y_{t+1} = C x_{t+1} + v_{t+1}``, ``v ~ N(0, R(k_{t+1}))``; add ``J_s(k_{t+1})``;
-4. Kalman predict/update gives ``b_{t+1}`` and its free energy.
+3. ``y_{t+1} = C x_{t+1} + v_{t+1}``, ``v ~ N(0, R(k_{t+1}, x_{t+1}))`` at the true state;
+   add ``J_s(k_{t+1}, x_{t+1})``;
+4. Kalman predict/update gives ``b_{t+1}`` and its free energy. The filter uses
+   ``R(k_{t+1}, m^-_{t+1})`` at its predicted mean: the base station knows its channel
+   model, not the true position (design.md, "Channel models"). With the constant channel
+   the two are the same ``R(k_{t+1})``.
 
 Random streams (fixed and documented): ``SeedSequence(seed).spawn(3)`` gives
 ``[process, measurement, planner]``. The process stream draws all ``T x 4``
 standard normals up front (scaled by ``chol(Q)``), the measurement stream all
-``T x 2`` standard normals (scaled by ``sqrt(diag R(k))`` of the k in force),
+``T x 2`` standard normals (scaled by ``sqrt(diag R(k, x))`` of the k in force),
 and the planner stream is handed to :meth:`Planner.reset`. Every planner run on
 seed ``s`` therefore meets the same disturbances (paired comparisons), and a
 run is reproducible bit for bit.
@@ -45,6 +49,7 @@ class Run:
     control_costs, sensing_costs, vfe : (T,) per-step costs and free energy.
     plan_times, solve_times : (T,) wall time of ``plan()`` and of its solver calls (s).
     statuses : (T,) plan statuses; ``gaps`` (T,), ``nodes`` (T,) for integer planners.
+    snr : (T,) the linear SNR ``gamma(x_{t+1})`` met by each measurement ``y_1..y_T``.
     """
 
     planner: str
@@ -63,6 +68,7 @@ class Run:
     statuses: np.ndarray
     gaps: np.ndarray
     nodes: np.ndarray
+    snr: np.ndarray
 
     @property
     def steps(self) -> int:
@@ -164,6 +170,8 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     x_des = scenario.desired(np.arange(T + 1))
     Qg, Rg = np.asarray(scenario.goal.Q_goal), np.asarray(scenario.goal.R_goal)
     per_k: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+    varying = sens.varying
+    snr = np.full(T, float(sens.snr))
 
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
@@ -183,15 +191,22 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         if not (isinstance(k, int | np.integer) and 1 <= k <= K):
             raise stop(t, f"planner returned k = {short_repr(k)}, expected an integer in 1..{K}")
         k = int(k)
-        if k not in per_k:
-            per_k[k] = (float(scenario.sensing_cost(k)), sens.R(k), sens.R_chol_diag(k))
-        js_k, R_k, r_std = per_k[k]
         x[t + 1] = A @ x[t] + B @ u + w[t]
         err = x[t + 1] - x_des[t + 1]
         jc[t] = float(err @ Qg @ err + u @ Rg @ u)  # J_c(x_{t+1}, u_t)
-        js[t] = js_k
-        ys[t] = C @ x[t + 1] + r_std * e[t]
         m_pred, W_pred = predict(means[t], covs[t], A, B, u, Q)
+        if varying:  # R(k, x) at the true state for y, at the predicted mean for the filter
+            xt = x[t + 1]
+            js[t] = float(scenario.sensing_cost(k, xt))  # J_s(k, x_{t+1})
+            snr[t] = sens.snr_at(xt)
+            ys[t] = C @ xt + sens.R_chol_diag(k, xt) * e[t]
+            R_k = sens.R(k, m_pred)
+        else:
+            if k not in per_k:
+                per_k[k] = (float(scenario.sensing_cost(k)), sens.R(k), sens.R_chol_diag(k))
+            js_k, R_k, r_std = per_k[k]
+            js[t] = js_k
+            ys[t] = C @ x[t + 1] + r_std * e[t]
         try:
             means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, R_k, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
@@ -220,6 +235,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         statuses=statuses.astype(str),
         gaps=gaps,
         nodes=nodes,
+        snr=snr,
     )
 
 

@@ -30,7 +30,7 @@ def test_crlb_variance_and_sensing_cost_from_the_formula(paper):
 def test_info_coeff_is_inverse_variance_per_k_squared(paper):
     s = paper.sensing
     for k in (1.0, 3.5, 64.0):
-        np.testing.assert_allclose(1.0 / s.sigma_r2(k), s.info_coeff * k**2, rtol=1e-12)
+        np.testing.assert_allclose(1.0 / s.sigma_r2(k), s.info_coeff() * k**2, rtol=1e-12)
 
 
 def test_dynamics_matrices():

@@ -81,7 +81,7 @@ class EFEPlanner(QPPlanner):
         res = self.control.solve(belief, step)
         U, status, sol = res.U, res.status, res.solution
         with np.errstate(all="ignore"):  # a broken program shows as a fallback status
-            dec = self.rule.decide(belief.cov)
+            dec = self.rule.decide(belief.cov, res.mean)
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"
         info = {"planned_mean": res.mean, "control_note": res.note, **dec.info}

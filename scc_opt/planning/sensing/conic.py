@@ -65,36 +65,43 @@ class ConicRelaxation:
         AQA = QiA.T @ QiA
         AQA = 0.5 * (AQA + AQA.T)
         Ek = np.outer(T[:, obj.ik], T[:, obj.ik])  # T e_k e_k' T
-        Dmeas = T @ obj.D_fixed @ T
+        Dunit = T @ obj.D_unit @ T  # T e_j e_j' T, scaled by 1 / sigma_f2_tau per step
         Y0 = cp.Parameter((NX, NX), PSD=True, name="Y0")
         lo = cp.Parameter(N, nonneg=True, name="s_lo")
         width = cp.Parameter(N, nonneg=True, name="s_width")
+        # a_tau s_tau = a_tau lo_tau + (a_tau width_tau) t_tau: products of parameters are
+        # not DPP, so the channel enters as the scaled box (design.md, "Channel models")
+        alo = cp.Parameter(N, nonneg=True, name="a_s_lo")
+        awidth = cp.Parameter(N, nonneg=True, name="a_s_width")
+        dinv = cp.Parameter(N, nonneg=True, name="inv_fixed_variance")
+        cst = cp.Parameter(name="const")
         t = cp.Variable(N, name="t")
         s = lo + cp.multiply(width, t)
+        a_s = alo + cp.multiply(awidth, t)
         Ys = [cp.Variable((NX, NX), symmetric=True, name=f"Y{i + 1}") for i in range(N)]
         Zs = [cp.Variable((2, 2), symmetric=True, name=f"Z{i + 1}") for i in range(N)]
         cons = [t >= 0, t <= 1]
         prev = Y0
         for i in range(N):
-            top = Qi + Dmeas + obj.a_at(i) * s[i] * Ek - Ys[i]
+            top = Qi + dinv[i] * Dunit + a_s[i] * Ek - Ys[i]
             lmi = cp.bmat([[top, QiA], [QiA.T, prev + AQA]])
             cons.append(0.5 * (lmi + lmi.T) >> 0)
             G = factors[i] @ T  # G Y^-1 G' = (G T) Y~^-1 (G T)'
             epi = cp.bmat([[Zs[i], G], [G.T, Ys[i]]])
             cons.append(0.5 * (epi + epi.T) >> 0)
             prev = Ys[i]
-        params = {"Y0": Y0, "lo": lo, "width": width}
+        params = {"Y0": Y0, "lo": lo, "width": width, "alo": alo, "awidth": awidth}
+        params.update(dinv=dinv, const=cst)
         if budget is not None:
             cw = cp.Parameter(N, nonneg=True, name="k_width")
             rhs = cp.Parameter(name="budget_rhs")
             cons.append(cw @ t <= rhs)
             params.update(cw=cw, rhs=rhs)
-        const = np.sum(obj.const) if np.ndim(obj.const) else N * obj.const
         cost = (
             sum(cp.trace(Z) for Z in Zs)
             + obj.alpha * cp.sum(s)
             - obj.beta * cp.sum(cp.log(s))
-            + const
+            + cst
         )
         self.problem = cp.Problem(cp.Minimize(cost), cons)
         self._params, self._t = params, t
@@ -106,8 +113,14 @@ class ConicRelaxation:
         prob, p, T = self.problem, self._params, self.T
         Y0 = T @ np.linalg.solve(W, T)
         p["Y0"].value = 0.5 * (Y0 + Y0.T)
+        obj, N = self.obj, self.obj.N
+        a = np.broadcast_to(np.asarray(obj.a, float), (N,))
         p["lo"].value = kl**2
         p["width"].value = kh**2 - kl**2
+        p["alo"].value = a * kl**2
+        p["awidth"].value = a * (kh**2 - kl**2)
+        p["dinv"].value = 1.0 / np.broadcast_to(np.asarray(obj.sigma_f2, float), (N,))
+        p["const"].value = float(np.sum(obj.const) if np.ndim(obj.const) else N * obj.const)
         if self.budget is not None:
             p["cw"].value = kh - kl
             p["rhs"].value = self.budget - float(kl.sum())

@@ -24,6 +24,7 @@ All evaluations are batched: ``S`` has shape (M, N) for M schedules.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,13 +59,16 @@ class CovarianceObjective:
     gammas : ndarray, shape (N, 4, 4)
         The LQG weights ``Gamma_tau`` (:func:`~scc_opt.planning.riccati.finite_horizon_weights`).
     info_coeff : float or ndarray of shape (N,), optional
-        ``a_tau`` (default: the model's constant ``a``).
+        ``a_tau`` (default: the model's nominal ``a``).
+    aoa_variance : float or ndarray of shape (N,), optional
+        Variance of the fixed (angle) measurement per planned step (default: the model's
+        nominal ``sigma_theta^2``); differs from it only with ``aoa_scales_with_snr``.
     """
 
-    def __init__(self, scenario: Scenario, gammas: np.ndarray, info_coeff=None):
+    def __init__(self, scenario: Scenario, gammas: np.ndarray, info_coeff=None, aoa_variance=None):
         dyn, goal = scenario.dynamics, scenario.goal
         self.scenario = scenario
-        self.N = N = int(gammas.shape[0])
+        self.N = int(gammas.shape[0])
         self.A = np.array(dyn.A)
         self.Q = np.array(dyn.Q)
         self.gammas = gammas
@@ -77,30 +81,56 @@ class CovarianceObjective:
             )
         self.ik = int(np.argmax(C[ms.k_row]))  # state read by the k-dependent measurement
         self.jf = int(np.argmax(C[ms.fixed_row]))  # state read by the fixed measurement
-        self.sigma_f2 = float(ms.fixed_variance)
-        a = scenario.sensing.info_coeff if info_coeff is None else info_coeff
-        if np.ndim(a) == 0:
-            self.a = float(a)
-        else:
-            a = np.asarray(a, dtype=float)
-            if a.shape != (N,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-                raise ConfigError(f"expected {N} positive numbers", field="info_coeff")
-            self.a = a
+        self._nominal_f2 = float(ms.fixed_variance)
         self.alpha = float(goal.alpha)
         self.beta = float(goal.beta)
-        self.const = scenario.sensing_cost_s_const(self.a)
+        self._set_channel(info_coeff, aoa_variance)
+
+    def _positive(self, v, name):
+        if np.ndim(v) == 0:
+            v = float(v)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError("expected a positive number", field=name)
+            return v
+        v = np.asarray(v, dtype=float)
+        if v.shape != (self.N,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise ConfigError(f"expected {self.N} positive numbers", field=name)
+        return v
+
+    def _set_channel(self, info_coeff, aoa_variance) -> None:
+        sens = self.scenario.sensing
+        a = sens.nominal_info_coeff if info_coeff is None else info_coeff
+        self.a = self._positive(a, "info_coeff")
+        f2 = self._nominal_f2 if aoa_variance is None else aoa_variance
+        self.sigma_f2 = self._positive(f2, "aoa_variance")
+        self.const = self.scenario.sensing_cost_s_const(self.a, self.sigma_f2)
         D = np.zeros((NX, NX))
-        D[self.jf, self.jf] = 1.0 / self.sigma_f2
-        self.D_fixed = D  # C' R^-1 C of the fixed measurement
+        D[self.jf, self.jf] = 1.0
+        self.D_unit = D  # e_j e_j' of the fixed measurement
+        self.D_fixed = D / self.f2_at(0)  # C' R^-1 C of the fixed measurement (first step)
+
+    def with_channel(self, info_coeff=None, aoa_variance=None) -> CovarianceObjective:
+        """A copy with other ``a_tau`` (and angle variances); the weights are shared."""
+        new = copy.copy(self)
+        new._set_channel(info_coeff, aoa_variance)
+        return new
+
+    def f2_at(self, tau: int) -> float:
+        """The fixed measurement's variance at planned step ``tau``."""
+        return self.sigma_f2 if np.ndim(self.sigma_f2) == 0 else float(self.sigma_f2[tau])
 
     def a_at(self, tau: int) -> float:
         """``a_tau``."""
         return self.a if np.ndim(self.a) == 0 else float(self.a[tau])
 
     # ------------------------------------------------------------------ separable part
+    def J(self, S):
+        r"""``J(s_tau) = alpha s - beta log s + beta (log sigma_f2_tau - log a_tau)``."""
+        return self.alpha * S - self.beta * np.log(S) + self.const
+
     def sep_terms(self, S, sep: Chords | None = None):
         """``J(s)`` per coordinate, (M, N), or on chord coordinates the chord of ``J``."""
-        terms = self.scenario.sensing_cost_s(S, self.a)
+        terms = self.J(S)
         if sep is not None:
             terms = np.where(sep.mask, sep.icpt + sep.slope * S, terms)
         return terms
@@ -117,8 +147,8 @@ class CovarianceObjective:
         if not mask.any():
             return None
         lo, hi = kl**2, kh**2
-        jl = self.scenario.sensing_cost_s(lo, self.a)
-        jh = self.scenario.sensing_cost_s(hi, self.a)
+        jl = self.J(lo)
+        jh = self.J(hi)
         slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
         return Chords(mask, slope, jl - slope * lo)
 
@@ -136,11 +166,13 @@ class CovarianceObjective:
         f = self.sep_terms(S, sep).sum(axis=1)
         Ps = []
         rinv = 1.0 / (self.a * S)  # R_kk(s) = 1 / (a s)
+        f2 = self.sigma_f2
+        f2_const = np.ndim(f2) == 0
         idx = [ik, jf]
         for tau in range(self.N):
             Mm = A @ P @ AT + Q  # M_tau = A P A' + Q
             s11 = Mm[:, ik, ik] + rinv[:, tau]
-            s22 = Mm[:, jf, jf] + self.sigma_f2
+            s22 = Mm[:, jf, jf] + (f2 if f2_const else f2[tau])
             s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
             det = s11 * s22 - s12 * s12
             Sinv = np.empty((M, 2, 2), dtype=S.dtype)  # (C M C' + R)^-1
@@ -178,7 +210,7 @@ class CovarianceObjective:
                 break
             T = np.broadcast_to(eye, (M, NX, NX)).astype(S.dtype)
             T[:, :, ik] -= p1 * (a * S[:, tau])[:, None]
-            T[:, :, jf] -= P[:, :, jf] / self.sigma_f2
+            T[:, :, jf] -= P[:, :, jf] / self.f2_at(tau)
             Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
         dJ = self.alpha - self.beta / S  # J'(s)
         if sep is None:

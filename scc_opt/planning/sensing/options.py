@@ -9,6 +9,9 @@ relaxation : ``"riccati"`` (default) | ``"clarabel"`` -- how the coupled program
     relaxations are solved (``bound`` is the deprecated name of this key)
 node_limit, time_limit_s : branch-and-bound limits of ``integer = "exact"``
 sensing_tol : optimality tolerance of the integer search (absolute and relative)
+channel_aware : plan each measurement's information along the planned trajectory,
+    ``a_tau = a(mu_tau)`` (default: whenever the scenario's channel varies); ``false`` plans
+    with the nominal constant SNR (the blind baseline). Coupled only.
 
 The options only the coupled program reads are validated for every planner, and must stay
 at their defaults with ``sensing = "goal-prior"`` (a planner accepts no option it ignores).
@@ -20,14 +23,22 @@ import warnings
 from dataclasses import dataclass, fields
 
 from ...errors import ConfigError
-from ...validation import as_choice, as_int, as_positive
+from ...validation import as_bool, as_choice, as_int, as_positive
 from .program import INTEGER_MODES, RELAXATIONS
 
 __all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max", "resolve_k_bounds"]
 
 SENSING_RULES = ("goal-prior", "coupled")
 #: options read only by the coupled rule
-COUPLED_ONLY = ("integer", "budget", "relaxation", "node_limit", "time_limit_s", "sensing_tol")
+COUPLED_ONLY = (
+    "integer",
+    "budget",
+    "relaxation",
+    "node_limit",
+    "time_limit_s",
+    "sensing_tol",
+    "channel_aware",
+)
 #: largest node limit and time limit accepted
 MAX_NODES, MAX_TIME_S = 10**7, 3600.0
 
@@ -45,6 +56,7 @@ class SensingOptions:
     node_limit: int = 200
     time_limit_s: float = 5.0
     sensing_tol: float = 1e-7
+    channel_aware: bool | None = None
     bound: str | None = None  # deprecated alias of relaxation
 
     def __post_init__(self):
@@ -71,6 +83,8 @@ class SensingOptions:
             raise ConfigError(f"expected at most {MAX_TIME_S:g} s, got {tl:g}", "time_limit_s")
         s(self, "time_limit_s", tl)
         s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
+        if self.channel_aware is not None:
+            s(self, "channel_aware", as_bool("channel_aware", self.channel_aware))
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

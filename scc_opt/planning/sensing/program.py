@@ -197,6 +197,7 @@ class CoupledSensing:
         )
         self.gammas, self.gamma_factors = w.gammas, w.factors
         self.objective_model = CovarianceObjective(scenario, self.gammas, info_coeff)
+        self._default_model = self.objective_model
         # relative certificate gap at which the Newton relaxation stops
         self._inner_rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
         self.fallbacks = 0
@@ -342,9 +343,27 @@ class CoupledSensing:
         return Relaxation(s, lb, st, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ integer search
-    def solve(self, W) -> SensingResult:
+    def set_channel(self, info_coeff=None, aoa_variance=None) -> None:
+        """Plan the next :meth:`solve` calls with these ``a_tau`` (N,) (and angle variances);
+        ``None`` for both restores the construction-time channel. Like a cvxpy Parameter,
+        only the data change: the weights and the conic program are kept."""
+        if info_coeff is None and aoa_variance is None:
+            model = self._default_model
+        else:
+            model = self._default_model.with_channel(info_coeff, aoa_variance)
+        self.objective_model = model
+        if self._conic is not None:
+            self._conic.obj = model
+
+    def solve(self, W, info_coeff=None, aoa_variance=None) -> SensingResult:
         """Plan ``k_{t+1..t+N}`` from the posterior covariance ``W`` (4, 4); never raises on
-        solver trouble (see ``status`` and ``fallbacks``)."""
+        solver trouble (see ``status`` and ``fallbacks``).
+
+        ``info_coeff`` (N,) and ``aoa_variance`` (N,), if given, are the channel along the
+        planned trajectory for this solve (:meth:`set_channel`); otherwise the channel set
+        last is used."""
+        if info_coeff is not None or aoa_variance is not None:
+            self.set_channel(info_coeff, aoa_variance)
         W = self._check_W(W)
         t_start = time.perf_counter()
         fb0 = self.fallbacks

@@ -42,23 +42,44 @@ class GoalPriorRule:
         self.k_star = scenario.k_star(k_min, k_max)
         self._k = np.full(horizon, self.k_star)
 
-    def decide(self, W) -> SensingDecision:
+    def decide(self, W, mean=None) -> SensingDecision:
+        """The same ``k*`` whatever the belief and trajectory (``log det R(k, x)`` separates
+        into a ``log k`` and a ``log gamma(x)`` part, so the argmin does not move)."""
         return SensingDecision(self._k.copy())
 
 
 class CoupledRule:
     """The coupled program; ``relaxed`` schedules are applied at the nearest integer.
 
-    A schedule that is not finite or leaves ``[k_min, k_max]`` (a numerically broken
-    program, e.g. from a covariance of 1e300) is replaced by the goal-prior ``k*`` with
-    status ``fallback:<program status>``.
+    With ``channel_aware`` (and a channel that varies) each plan's information
+    coefficients are taken along the planned mean trajectory, ``a_tau = a(mu_tau)``
+    (design.md, "Channel models"); otherwise the program plans with the nominal SNR (the
+    blind baseline). A schedule that is not finite or leaves ``[k_min, k_max]`` (a
+    numerically broken program, e.g. from a covariance of 1e300) is replaced by the
+    goal-prior ``k*`` with status ``fallback:<program status>``.
     """
 
-    def __init__(self, program: CoupledSensing):
+    def __init__(self, program: CoupledSensing, channel_aware: bool = True):
         self.program = program
+        sens = program.scenario.sensing
+        self.channel_aware = bool(channel_aware) and sens.varying
         self._fallback = GoalPriorRule(program.scenario, program.N, program.k_min, program.k_max)
 
-    def decide(self, W) -> SensingDecision:
+    def channel_along(self, mean) -> tuple:
+        """``(a_tau, aoa variance_tau)`` along the planned means ``mean`` (N, 4), or
+        ``(None, None)`` (the nominal channel) when blind or ``mean`` is not finite."""
+        if not self.channel_aware or mean is None or not np.all(np.isfinite(mean)):
+            return None, None
+        sens = self.program.scenario.sensing
+        a = sens.info_coeff(mean)
+        f2 = sens.aoa_variance(mean) if sens.aoa_scales_with_snr else None
+        return a, f2
+
+    def decide(self, W, mean=None) -> SensingDecision:
+        """Plan from the posterior covariance ``W`` (4, 4) and the control program's
+        planned means ``mu_1..mu_N`` (N, 4)."""
+        a, f2 = self.channel_along(mean)
+        self.program.set_channel(a, f2)
         res = self.program.solve(W)
         k = np.asarray(res.k, dtype=float)
         p = self.program
@@ -102,5 +123,6 @@ def make_rule(scenario: Scenario, opts, horizon: int, k_max: int, terminal_Q):
             node_limit=opts.node_limit,
             time_limit_s=opts.time_limit_s,
             tol=opts.sensing_tol,
-        )
+        ),
+        channel_aware=opts.channel_aware is not False,
     )

@@ -1,0 +1,210 @@
+r"""Position-dependent sensing quality: the channel models (design.md, "Channel models").
+
+The ranging SNR ``gamma(x)`` of a measurement taken at state ``x = [rho, psi, ...]``:
+
+.. math::
+
+    \gamma(x) = \begin{cases}
+      \gamma_0 & \texttt{channel = "constant"} \\
+      \gamma_0 (\rho_{ref} / \bar\rho)^n & \texttt{"path-loss"} \\
+      \gamma_0 (\rho_{ref} / \bar\rho)^n\, 10^{o(\rho\cos\psi,\ \rho\sin\psi)/10}
+        & \texttt{"map"}
+    \end{cases}
+
+with ``gamma_0`` the nominal SNR, ``n`` the path-loss exponent, ``rho_ref`` the range at
+which the SNR is nominal, ``bar rho = clip(rho, RHO_CLAMP[0] rho_ref, RHO_CLAMP[1] rho_ref)``
+and ``o`` a channel knowledge map (CKM): an SNR offset in dB on a regular grid, interpolated
+by a bicubic spline (continuous gradient) and clamped to the grid's edge outside it.
+
+All functions are vectorised over states ``(n, 4)`` (or one state ``(4,)``) and never
+return NaN: outside the clamps the value is the clamp's and the gradient is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .tomlio import read_toml
+from .validation import frozen_array
+
+__all__ = ["ChannelMap", "load_channel_map", "CHANNELS", "RHO_CLAMP", "MAX_OFFSET_DB"]
+
+CHANNELS = ("constant", "path-loss", "map")
+#: The path-loss range is clamped to ``[1e-2, 1e2] * ref_range`` (design.md, "Channel
+#: models"): a UAV at the base station or 1e50 m away meets a finite SNR.
+RHO_CLAMP = (1e-2, 1e2)
+#: Largest map offset magnitude accepted, in dB.
+MAX_OFFSET_DB = 100.0
+_MAX_NODES = 10_000
+_DB = math.log(10.0) / 10.0  # d(10^(o/10))/do = _DB * 10^(o/10)
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelMap:
+    """An SNR offset map ``o(x, y)`` in dB on a regular grid (BS at the origin).
+
+    Parameters
+    ----------
+    x : array_like, shape (nx,)
+        Strictly increasing grid abscissae in metres (``nx >= 2``).
+    y : array_like, shape (ny,)
+        Strictly increasing grid ordinates in metres (``ny >= 2``).
+    offset_db : array_like, shape (ny, nx)
+        ``offset_db[j][i]`` is the offset at ``(x[i], y[j])``, finite, ``|o| <= 100`` dB.
+    source : str, optional
+        Where the map came from (for messages and provenance).
+
+    Notes
+    -----
+    Interpolated by :class:`scipy.interpolate.RectBivariateSpline` with ``s = 0`` (it
+    passes through every node) of degree ``min(3, n - 1)`` per axis; the query point is
+    clamped to the grid, so outside it the value is the edge's and the gradient across
+    the edge is zero.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    offset_db: np.ndarray
+    source: str | None = None
+
+    def __post_init__(self):
+        src = self.source
+        x = _axis(self.x, "x", src)
+        y = _axis(self.y, "y", src)
+        o = _grid(self.offset_db, len(x), len(y), src)
+        object.__setattr__(self, "x", frozen_array(x))
+        object.__setattr__(self, "y", frozen_array(y))
+        object.__setattr__(self, "offset_db", frozen_array(o))
+
+    @cached_property
+    def _spline(self):
+        from scipy.interpolate import RectBivariateSpline
+
+        kx, ky = min(3, self.x.size - 1), min(3, self.y.size - 1)
+        return RectBivariateSpline(self.x, self.y, self.offset_db.T, kx=kx, ky=ky, s=0)
+
+    @property
+    def range_db(self) -> tuple[float, float]:
+        """Smallest and largest offset the spline can take (a bound, in dB)."""
+        lo, hi = float(self.offset_db.min()), float(self.offset_db.max())
+        # a cubic spline overshoots its data by a bounded amount; 50% of the span is a
+        # safe margin for any grid (used only to check the model's numerics)
+        pad = 0.5 * (hi - lo)
+        return lo - pad, hi + pad
+
+    def _clamped(self, X, Y):
+        Xc = np.clip(X, self.x[0], self.x[-1])
+        Yc = np.clip(Y, self.y[0], self.y[-1])
+        return Xc, Yc
+
+    def offset(self, X, Y) -> np.ndarray:
+        """``o(X, Y)`` in dB, same shape as the broadcast of ``X``, ``Y``."""
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        Xc, Yc = self._clamped(X, Y)
+        return self._spline.ev(Xc.ravel(), Yc.ravel()).reshape(X.shape)
+
+    def offset_grad(self, X, Y) -> tuple[np.ndarray, np.ndarray]:
+        """``(do/dX, do/dY)`` in dB/m; zero across an edge where the point is clamped."""
+        X, Y = np.broadcast_arrays(np.asarray(X, float), np.asarray(Y, float))
+        Xc, Yc = self._clamped(X, Y)
+        sp = self._spline
+        gx = sp.ev(Xc.ravel(), Yc.ravel(), dx=1).reshape(X.shape)
+        gy = sp.ev(Xc.ravel(), Yc.ravel(), dy=1).reshape(X.shape)
+        gx = np.where((X >= self.x[0]) & (X <= self.x[-1]), gx, 0.0)
+        gy = np.where((Y >= self.y[0]) & (Y <= self.y[-1]), gy, 0.0)
+        return gx, gy
+
+
+def _axis(value, name: str, src: str | None) -> np.ndarray:
+    if not isinstance(value, list | tuple | np.ndarray):
+        raise ConfigError("expected a list of numbers (metres)", field=name, source=src)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError("expected a flat list of numbers (metres)", name, src) from None
+    if arr.ndim != 1 or not 2 <= arr.size <= _MAX_NODES:
+        raise ConfigError(
+            f"expected a flat list of 2 to {_MAX_NODES} numbers, got shape {arr.shape}", name, src
+        )
+    if not np.all(np.isfinite(arr)) or np.abs(arr).max() > 1e9:
+        raise ConfigError("expected finite numbers with |value| <= 1e9 m", name, src)
+    if not np.all(np.diff(arr) > 0):
+        i = int(np.argmin(np.diff(arr) > 0))
+        raise ConfigError(
+            f"expected strictly increasing values, got {arr[i]:g} then {arr[i + 1]:g}"
+            f" at positions {i} and {i + 1}",
+            name,
+            src,
+        )
+    return arr
+
+
+def _grid(value, nx: int, ny: int, src: str | None) -> np.ndarray:
+    name = "offset_db"
+    if not isinstance(value, list | tuple | np.ndarray) or len(value) != ny:
+        got = len(value) if isinstance(value, list | tuple | np.ndarray) else type(value).__name__
+        raise ConfigError(
+            f"expected len(y) = {ny} rows of len(x) = {nx} values, got {got} rows", name, src
+        )
+    for j, row in enumerate(value):
+        if not isinstance(row, list | tuple | np.ndarray) or len(row) != nx:
+            n = len(row) if isinstance(row, list | tuple | np.ndarray) else "no list"
+            raise ConfigError(
+                f"row {j}: expected len(x) = {nx} values, got {n} (the grid is ragged or"
+                " has the wrong shape)",
+                name,
+                src,
+            )
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError("expected numbers (dB)", name, src) from None
+    if not np.all(np.isfinite(arr)):
+        j, i = np.argwhere(~np.isfinite(arr))[0]
+        raise ConfigError(
+            f"expected finite numbers, got {arr[j, i]} at row {j}, column {i}", name, src
+        )
+    if np.abs(arr).max() > MAX_OFFSET_DB:
+        raise ConfigError(f"expected offsets with |o| <= {MAX_OFFSET_DB:g} dB", name, src)
+    return arr
+
+
+_MAP_KEYS = ("x", "y", "offset_db", "description")
+
+
+def load_channel_map(path: str | Path) -> ChannelMap:
+    """Read a CKM file: TOML with ``x``, ``y`` and ``offset_db`` (and ``description``).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the field: missing file, unknown or missing key, an axis that
+        is not strictly increasing, a ragged or wrongly shaped grid, a non-finite value.
+    """
+    data = read_toml(path)
+    src = str(path)
+    for key in data:
+        if key not in _MAP_KEYS:
+            raise ConfigError(
+                f"unknown key; expected one of {', '.join(_MAP_KEYS)}", field=key, source=src
+            )
+    for key in ("x", "y", "offset_db"):
+        if key not in data:
+            raise ConfigError("missing required key", field=key, source=src)
+    return ChannelMap(data["x"], data["y"], data["offset_db"], source=src)
+
+
+def path_loss_gain(rho, ref_range: float, exponent: float):
+    r"""``(rho_ref / bar rho)^n`` and its derivative in ``rho`` (zero where clamped)."""
+    rho = np.asarray(rho, dtype=float)
+    lo, hi = RHO_CLAMP[0] * ref_range, RHO_CLAMP[1] * ref_range
+    rc = np.clip(np.nan_to_num(rho, nan=ref_range), lo, hi)
+    gain = (ref_range / rc) ** exponent
+    dgain = np.where((rho >= lo) & (rho <= hi), -exponent * gain / rc, 0.0)
+    return gain, dgain
