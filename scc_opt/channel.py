@@ -99,8 +99,9 @@ class ChannelMap:
         return lo - pad, hi + pad
 
     def _clamped(self, X, Y):
-        Xc = np.clip(X, self.x[0], self.x[-1])
-        Yc = np.clip(Y, self.y[0], self.y[-1])
+        # a non-finite coordinate (a broken belief) reads the first node, never NaN
+        Xc = np.clip(np.nan_to_num(X, nan=self.x[0]), self.x[0], self.x[-1])
+        Yc = np.clip(np.nan_to_num(Y, nan=self.y[0]), self.y[0], self.y[-1])
         return Xc, Yc
 
     def offset(self, X, Y) -> np.ndarray:

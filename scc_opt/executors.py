@@ -135,6 +135,8 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
         "nodes_mean": float(run.nodes.mean()),
     }
+    if spec.scenario.sensing.varying:
+        out["snr_zones"] = snr_zones(run.snr, run.k, spec.scenario.sensing.snr)
     if spec.keep_trace:
         out["trace"] = {
             "x": run.x,
@@ -142,7 +144,23 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
             "k": run.k,
             "cum_control": np.cumsum(run.control_costs),
             "cum_sensing": np.cumsum(run.sensing_costs),
+            "snr": run.snr,
         }
+    return out
+
+
+#: SNR zones of a varying channel, by the SNR met against the nominal one, in dB
+#: (design.md, "Channel models"): below -3 dB, within +-3 dB, above +3 dB.
+SNR_ZONES = (("low", -math.inf, -3.0), ("nominal", -3.0, 3.0), ("high", 3.0, math.inf))
+
+
+def snr_zones(snr: np.ndarray, k: np.ndarray, nominal: float) -> dict:
+    """Steps and the sum of ``k`` in each of :data:`SNR_ZONES` (``snr``, ``k``: (T,))."""
+    rel_db = 10.0 * np.log10(np.asarray(snr, float) / nominal)
+    out = {}
+    for name, lo, hi in SNR_ZONES:
+        sel = (rel_db >= lo) & (rel_db < hi)
+        out[name] = {"steps": int(sel.sum()), "k_sum": int(np.asarray(k)[sel].sum())}
     return out
 
 

@@ -506,6 +506,16 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
                 sum(v for k, v in counts.items() if k not in OPTIMAL_STATUSES)
             ),
         }
+        zoned = [r["snr_zones"] for r in rs if "snr_zones" in r]
+        if zoned:  # a varying channel: the mean k met in each SNR zone, pooled over seeds
+            out["k_by_snr_zone"] = {}
+            for zone in zoned[0]:
+                n = sum(z[zone]["steps"] for z in zoned)
+                ksum = sum(z[zone]["k_sum"] for z in zoned)
+                out["k_by_snr_zone"][zone] = {
+                    "steps": n,
+                    "mean_k": ksum / n if n else None,
+                }
         gaps = [r["gap_max"] for r in rs if np.isfinite(r["gap_max"])]
         if gaps:
             out["integer_gap_max"] = float(max(gaps))

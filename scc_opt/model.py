@@ -665,13 +665,36 @@ def _replace(base: Scenario, parts: dict[str, dict[str, Any]], top: dict[str, An
     return dataclasses.replace(base, **kwargs, **top)
 
 
+def _shipped_scenario(name: str) -> Path | None:
+    """``experiments/scenarios/<name>.toml`` of the shipped configs, if there is one."""
+    from .resources import installed_dir
+
+    folder = installed_dir("experiments")
+    if folder is None or "/" in name or name.startswith("."):
+        return None
+    path = folder / "scenarios" / f"{name}.toml"
+    return path if path.is_file() else None
+
+
+def shipped_scenario_names() -> list[str]:
+    """Names of the shipped scenario files (``experiments/scenarios/*.toml``)."""
+    from .resources import installed_dir
+
+    folder = installed_dir("experiments")
+    if folder is None or not (folder / "scenarios").is_dir():
+        return []
+    return sorted(p.stem for p in (folder / "scenarios").glob("*.toml"))
+
+
 def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
     """Load a named scenario or a scenario TOML file and apply flat overrides.
 
     Parameters
     ----------
     name_or_path : str or Path
-        ``"paper"``, ``"paper-as-written"``, or a TOML file. The file may set
+        ``"paper"``, ``"paper-as-written"``, the name of a shipped scenario file
+        (``experiments/scenarios/<name>.toml``: ``"path-loss"``, ``"ckm-zones"``), or a
+        TOML file. The file may set
         ``base = "<name>"`` (default ``"paper"``) and any key of
         :data:`SCENARIO_OVERRIDES` at top level.
     **overrides
@@ -689,8 +712,12 @@ def load_scenario(name_or_path: str | Path = "paper", **overrides) -> Scenario:
     path = as_path("scenario", name_or_path)
     name = str(path)
     if path.suffix != ".toml" and not path.exists():
+        shipped = _shipped_scenario(name)
+        if shipped is not None:
+            return load_scenario(shipped, **overrides)
         raise ConfigError(
-            f"unknown scenario; expected one of {', '.join(SCENARIO_NAMES)} or a .toml file",
+            "unknown scenario; expected one of"
+            f" {', '.join([*SCENARIO_NAMES, *shipped_scenario_names()])} or a .toml file",
             field="scenario",
             source=name,
         )

@@ -63,6 +63,8 @@ OUTPUT_NAMES = (
     "cumulative_costs.png",
     "alpha_tradeoff.png",
     "horizon.png",
+    "channel_map.png",
+    "k_zones.png",
 )
 _MAX_MARKER_BYTES = 1 << 20
 _FIELD = "--out"

@@ -186,6 +186,24 @@ def render_report(exp: Experiment, summary: dict, figures: list[str]) -> str:
                 f"| {d['a']} | {d['b']} | {_params(d['params_a'])} | {_ci(d['total_cost'])} |"
                 f" {_ci(d['control_cost'])} | {_ci(d['sensing_cost'])} | {d['verdict']} |"
             )
+    zoned = [r for r in summary["rows"] if "k_by_snr_zone" in r]
+    if zoned:
+        zones = list(zoned[0]["k_by_snr_zone"])
+        lines += [
+            "",
+            "## Subcarriers by the SNR met (zones against the nominal SNR: low < -3 dB,"
+            " high > +3 dB)",
+            "",
+            "| planner | params | " + " | ".join(f"mean k ({z})" for z in zones) + " |",
+            "|---|---|" + "---|" * len(zones),
+        ]
+        for r in zoned:
+            cells = []
+            for z in zones:
+                v = r["k_by_snr_zone"][z]
+                mk = v["mean_k"]
+                cells.append("-" if mk is None else f"{mk:.2f} ({v['steps']} steps)")
+            lines.append(f"| {r['planner']} | {_params(r['params'])} | " + " | ".join(cells) + " |")
     lines += ["", "## Known discrepancies with the paper", ""]
     lines += [f"- {n}" for n in known_discrepancies(exp)]
     if figures:
@@ -293,6 +311,9 @@ def _figures(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> 
     plt.close(fig)
     names.append("cumulative_costs.png")
 
+    if exp.scenario.sensing.varying and all("snr" in tr for _, tr in all_traces):
+        names += _channel_figures(out, exp, all_traces, plt)
+
     rows = summary["rows"]
     if "alpha" in exp.sweep and len(exp.sweep["alpha"]) > 1:
         fig, ax = plt.subplots(figsize=(6.5, 4))
@@ -365,6 +386,87 @@ def _figures(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> 
         fig.savefig(out / "horizon.png", dpi=110)
         plt.close(fig)
         names.append("horizon.png")
+    return names
+
+
+def _zone_spans(t: np.ndarray, snr: np.ndarray, nominal: float):
+    """``(start, end, zone)`` time spans of the low and high SNR zones (see executors)."""
+    from .executors import SNR_ZONES
+
+    rel = 10.0 * np.log10(snr / nominal)
+    zone = np.full(snr.shape, "nominal", dtype=object)
+    for name, lo, hi in SNR_ZONES:
+        zone[(rel >= lo) & (rel < hi)] = name
+    spans, start = [], 0
+    for i in range(1, len(zone) + 1):
+        if i == len(zone) or zone[i] != zone[start]:
+            if zone[start] != "nominal":
+                spans.append((t[start], t[i - 1], zone[start]))
+            start = i
+    return spans
+
+
+def _channel_figures(out: Path, exp: Experiment, all_traces, plt) -> list[str]:
+    """Top view over the channel, k(t) with the SNR zones shaded, and the SNR met."""
+    names = []
+    sens = exp.scenario.sensing
+    first_point = exp.rows[0].scenario_point
+    traces = [(row, tr) for row, tr in all_traces if row.scenario_point == first_point][:4]
+    # top view: the SNR in dB the channel gives at each position, with each planner's
+    # flown trajectory coloured by the k it used
+    reach = max(float(np.abs(tr["x"][:, 0]).max()) for _, tr in traces) * 1.15
+    g = np.linspace(-reach, reach, 161)
+    X, Y = np.meshgrid(g, g)
+    pos = np.stack([np.hypot(X, Y).ravel(), np.arctan2(Y, X).ravel()], axis=1)
+    states = np.hstack([pos, np.zeros((pos.shape[0], 2))])
+    snr_db = 10 * np.log10(sens.snr_at(states)).reshape(X.shape)
+    n = len(traces)
+    fig, axs = plt.subplots(1, n, figsize=(4.2 * n + 1, 4.4), squeeze=False)
+    kmax = max(int(tr["k"].max()) for _, tr in traces)
+    for ax, (row, tr) in zip(axs[0], traces, strict=True):
+        im = ax.pcolormesh(X, Y, snr_db, cmap="Greys_r", shading="auto")
+        x = tr["x"][1:]
+        sc = ax.scatter(
+            x[:, 0] * np.cos(x[:, 1]),
+            x[:, 0] * np.sin(x[:, 1]),
+            c=tr["k"],
+            s=4,
+            cmap="plasma",
+            vmin=1,
+            vmax=kmax,
+        )
+        ax.plot([0], [0], "k^", ms=8)
+        ax.set_aspect("equal")
+        ax.set_title(row.label, fontsize=8)
+        ax.set_xlabel("x [m]")
+    axs[0, 0].set_ylabel("y [m]")
+    fig.colorbar(im, ax=axs[0, -1], label="SNR [dB]", fraction=0.046)
+    fig.colorbar(
+        sc, ax=axs[0, :].tolist(), label="subcarriers k", location="bottom", fraction=0.05, pad=0.15
+    )
+    fig.suptitle(f"Channel and flown trajectory coloured by k (seed {exp.seeds[0]})")
+    fig.savefig(out / "channel_map.png", dpi=110)
+    plt.close(fig)
+    names.append("channel_map.png")
+
+    t = np.arange(1, exp.steps + 1) * exp.scenario.dynamics.dt
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for row, tr in traces:
+        axs[0].step(t, tr["k"], where="post", lw=1, label=row.label)
+        axs[1].plot(t, 10 * np.log10(tr["snr"]), lw=1, label=row.label)
+    for a0, a1, zone in _zone_spans(t, traces[0][1]["snr"], sens.snr):
+        color = "tab:red" if zone == "low" else "tab:green"
+        for ax in axs:
+            ax.axvspan(a0, a1, color=color, alpha=0.12, lw=0)
+    axs[0].set_ylabel("subcarriers k")
+    axs[0].set_title("k(t); shaded: low (red) and high (green) SNR zones of the first planner")
+    axs[0].legend(fontsize=7, loc="upper right")
+    axs[1].set_ylabel("SNR met [dB]")
+    axs[1].set_xlabel(f"time [s] (seed {exp.seeds[0]})")
+    fig.tight_layout()
+    fig.savefig(out / "k_zones.png", dpi=110)
+    plt.close(fig)
+    names.append("k_zones.png")
     return names
 
 

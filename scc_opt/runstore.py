@@ -157,6 +157,8 @@ def decode_result(doc: dict) -> dict:
             "cum_control": np.asarray(tr["cum_control"], dtype=float),
             "cum_sensing": np.asarray(tr["cum_sensing"], dtype=float),
         }
+        if "snr" in tr:
+            out["trace"]["snr"] = np.asarray(tr["snr"], dtype=float)
     return out
 
 
