@@ -1,7 +1,7 @@
 """``scc-opt bench``: per-step plan latency of planners in the closed loop.
 
 Each planner runs ``repeat`` closed-loop runs of ``steps`` steps on the paper
-scenario (seeds 0..repeat-1). Per step we record the wall time of
+scenario or the one named by ``--scenario`` (seeds 0..repeat-1). Per step we record the wall time of
 ``planner.plan()`` and the time spent inside the solver calls proper
 (``Plan.solve_time_s``, timed around ``solver.solve()`` by the planner
 itself, never Clarabel's self-reported ``solve_time``), and for the Clarabel
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
-from .model import Scenario
+from .model import Scenario, load_scenario
 from .planning.base import Planner
 from .planning.config import PlannerSpec, config_dirs, load_planner_spec
 from .simulation import simulate
@@ -137,16 +137,18 @@ def run_bench(
     repeat: int = 1,
     out: str | None = None,
     stream=None,
+    scenario: str = "paper",
 ) -> int:
-    """Benchmark planners on the paper scenario; print a table (on ``stream``, default the
-    current ``sys.stdout``) and write JSON."""
+    """Benchmark planners on a scenario (default the paper's; a name or a TOML file, e.g.
+    ``"ckm-zones"``); print a table (on ``stream``, default the current ``sys.stdout``) and
+    write JSON."""
     stream = sys.stdout if stream is None else stream
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if repeat < 1:
         raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
     specs = _specs(planners)
-    scenario = Scenario.paper()
+    scenario = load_scenario(scenario)
     rows = []
     print(
         f"{'planner':<28} {'plan med':>9} {'p95':>8} {'solve med':>9} {'update':>8}"

@@ -17,8 +17,8 @@ Commands
     Rebuild ``report.md`` and the figures from the runs saved in ``RESULTS_DIR``.
 ``scc-opt list``
     The planners and experiments names resolve to, and where each comes from.
-``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--out FILE] [--compare]``
-    Per-step plan latency of planners on the paper scenario.
+``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--scenario S] [--out F] [--compare]``
+    Per-step plan latency of planners on the paper scenario (or ``--scenario``).
 
 Bad input, including a bad command line, prints one line
 ``scc-opt: error: <file>: field '<f>': <what>`` and exits with code 2, and
@@ -149,7 +149,13 @@ def _cmd_bench(args) -> int:
 
     if args.compare:
         return run_compare(planners=args.planners, steps=args.steps, out=args.out)
-    return run_bench(planners=args.planners, steps=args.steps, repeat=args.repeat, out=args.out)
+    return run_bench(
+        planners=args.planners,
+        steps=args.steps,
+        repeat=args.repeat,
+        out=args.out,
+        scenario=args.scenario,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -193,6 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--planners", nargs="*", help="planner names or paths (default: all shipped)")
     b.add_argument("--steps", type=int, default=200, help="closed-loop steps per planner")
     b.add_argument("--repeat", type=int, default=1, help="runs per planner")
+    b.add_argument(
+        "--scenario",
+        default="paper",
+        help="scenario name or TOML file (default: paper; e.g. ckm-zones, path-loss)",
+    )
     b.add_argument("--out", help="write the JSON here (default results/bench.json)")
     b.add_argument(
         "--compare",
