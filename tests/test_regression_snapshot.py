@@ -7,6 +7,10 @@ every cost to 1e-12 relative. Since then the control QP's default backend is the
 condensed solve (DAQP / Cholesky) with a KKT certificate instead of Clarabel at tol 1e-8,
 which moves the shipped (unconstrained) experiments by at most 7e-11 relative (measured):
 costs must agree to 1e-9 relative, statuses exactly.
+
+``tests/data/pre_channel_snapshot.json`` was written by the same generator from the tree
+just before the position-dependent channel landed (commit f39627e): with the default
+constant channel every shipped experiment must give the same numbers to 1e-12 relative.
 """
 
 import importlib.util
@@ -18,6 +22,7 @@ import pytest
 
 DATA = Path(__file__).resolve().parent / "data"
 SNAP = json.loads((DATA / "regression_snapshot.json").read_text())
+PRE_CHANNEL = json.loads((DATA / "pre_channel_snapshot.json").read_text())
 
 
 def _generator():
@@ -43,5 +48,18 @@ def test_experiment_matches_snapshot(current, experiment):
         for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
             np.testing.assert_allclose(
                 g[metric], w[metric], rtol=1e-9, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
+            )
+        assert g["status_counts"] == w["status_counts"], g["row"]
+
+
+@pytest.mark.parametrize("experiment", sorted(PRE_CHANNEL["experiments"]))
+def test_constant_channel_reproduces_the_numbers_from_before_the_channel(current, experiment):
+    want = PRE_CHANNEL["experiments"][experiment]
+    got = current["experiments"][experiment]
+    assert [(r["row"], r["seed"]) for r in got] == [(r["row"], r["seed"]) for r in want]
+    for g, w in zip(got, want, strict=True):
+        for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
+            np.testing.assert_allclose(
+                g[metric], w[metric], rtol=1e-12, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
             )
         assert g["status_counts"] == w["status_counts"], g["row"]
