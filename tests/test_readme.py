@@ -12,7 +12,9 @@ def test_readme_python_example_runs(capsys):
     assert blocks, "README has no python example"
     exec(compile(blocks[0], "README.md", "exec"), {})
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 2 and "optimal" in out[1]
+    assert len(out) == 3 and "optimal" in out[1]
+    snr = [float(v) for v in out[2].strip("[] ").split()]
+    assert len(snr) == 5 and all(v > 0 for v in snr)
 
 
 def test_ci_runs_the_readme_test_command():
