@@ -39,27 +39,22 @@ def current():
     return _generator().snapshot()
 
 
-@pytest.mark.parametrize("experiment", sorted(SNAP["experiments"]))
-def test_experiment_matches_snapshot(current, experiment):
-    want = SNAP["experiments"][experiment]
-    got = current["experiments"][experiment]
+def _assert_same_runs(got, want, rtol):
     assert [(r["row"], r["seed"]) for r in got] == [(r["row"], r["seed"]) for r in want]
     for g, w in zip(got, want, strict=True):
         for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
             np.testing.assert_allclose(
-                g[metric], w[metric], rtol=1e-9, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
+                g[metric], w[metric], rtol=rtol, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
             )
         assert g["status_counts"] == w["status_counts"], g["row"]
+
+
+@pytest.mark.parametrize("experiment", sorted(SNAP["experiments"]))
+def test_experiment_matches_snapshot(current, experiment):
+    _assert_same_runs(current["experiments"][experiment], SNAP["experiments"][experiment], 1e-9)
 
 
 @pytest.mark.parametrize("experiment", sorted(PRE_CHANNEL["experiments"]))
 def test_constant_channel_reproduces_the_numbers_from_before_the_channel(current, experiment):
     want = PRE_CHANNEL["experiments"][experiment]
-    got = current["experiments"][experiment]
-    assert [(r["row"], r["seed"]) for r in got] == [(r["row"], r["seed"]) for r in want]
-    for g, w in zip(got, want, strict=True):
-        for metric in ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers"):
-            np.testing.assert_allclose(
-                g[metric], w[metric], rtol=1e-12, atol=0, err_msg=f"{g['row']} seed {g['seed']}"
-            )
-        assert g["status_counts"] == w["status_counts"], g["row"]
+    _assert_same_runs(current["experiments"][experiment], want, 1e-12)
