@@ -119,6 +119,10 @@ def print_list(stream=None) -> None:
                 tag, desc = "", f"(invalid: {exc})"
             where = e.origin + (" (shadows installed)" if e.shadows else "")
             print(f"  {e.name:<28} {where:<14} {tag}{desc}", file=out)
+    from .model import SCENARIO_NAMES, shipped_scenario_names
+
+    names = [*SCENARIO_NAMES, *shipped_scenario_names()]
+    print(f"scenarios (built in, then experiments/scenarios): {', '.join(names)}", file=out)
     print(f"planner types: {', '.join(planner_types())}", file=out)
     plugins = entry_point_types()
     if plugins:
