@@ -242,6 +242,18 @@ def test_bench_rejects_bad_arguments(tmp_path, capsys):
     assert run_cli("bench", "--steps", 1, "--out", tmp_path / "b.json") == 2
     assert "field '--steps'" in capsys.readouterr().err
     assert not (tmp_path / "b.json").exists()
+    assert run_cli("bench", "--scenario", "atlantis", "--out", tmp_path / "b.json") == 2
+    assert "atlantis" in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()
+
+
+def test_bench_on_a_channel_scenario(tmp_path):
+    out = tmp_path / "bench.json"
+    args = ("--planners", "coupled-n10", "--steps", 4, "--scenario", "ckm-zones", "--out", out)
+    assert run_cli("bench", *args) == 0
+    doc = json.loads(out.read_text())
+    assert doc["scenario"] == "ckm-zones"
+    assert [r["planner"] for r in doc["rows"]][0] == "coupled-n10"
 
 
 def test_paired_differences_match_sweep_points(tmp_path):
