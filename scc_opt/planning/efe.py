@@ -23,8 +23,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..inference import Belief
 from .base import Plan, PlannerOptions, register
-from .control.loop import ControlLoop
 from .control.options import ControlOptions
+from .control.risk_ambiguity import make_control_loop
 from .qp_planner import QPPlanner
 from .sensing.options import SensingOptions, resolve_k_bounds
 from .sensing.rules import make_rule
@@ -47,6 +47,12 @@ class EFEOptions(ControlOptions, SensingOptions, PlannerOptions):
             )
         ControlOptions.__post_init__(self)
         SensingOptions.__post_init__(self)
+        if self.sensing == "joint":
+            raise ConfigError(
+                "the schedule planned together with the trajectory is its own planner type:"
+                " use type = 'joint'",
+                field="sensing",
+            )
         self.check_unused()
 
     @property
@@ -69,7 +75,7 @@ class EFEPlanner(QPPlanner):
         super().__init__(scenario, options, name)
         o = self.options
         self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
-        self.control = ControlLoop(scenario, o.control)
+        self.control = make_control_loop(scenario, o.control)
         self.rule = make_rule(scenario, o.sensing_rule, o.horizon, self.k_max, self.terminal_Q)
 
     @property

@@ -103,6 +103,12 @@ class OneHotPlanner(QPPlanner):
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
         o = self.options
+        if o.objective == "risk-ambiguity":
+            raise ConfigError(
+                "not available with the one-hot program (its sensing cost is the nominal"
+                " J_s(k)); use type = 'efe' or 'joint'",
+                field="objective",
+            )
         self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
         import cvxpy as cp
 

@@ -2,7 +2,8 @@
 "Constraints"). TOML keys; units in brackets.
 
 horizon : int, default 10
-objective : ``"efe"`` | ``"certainty_equivalent"``
+objective : ``"efe"`` | ``"certainty_equivalent"`` | ``"risk-ambiguity"`` (design.md, "Risk +
+    ambiguity")
 terminal_weight : ``"none"`` | ``"dare"`` | 4 diagonal entries | 4x4 matrix
     Weight on the last planned state instead of ``Q_goal``; ``"dare"`` is the solution of
     the discrete algebraic Riccati equation for ``(A, B, Q_goal, R_goal)``.
@@ -30,7 +31,7 @@ from .constraints import CONSTRAINT_BUILDERS, ConstraintSet, build_constraints
 
 __all__ = ["ControlOptions", "OBJECTIVES", "MAX_HORIZON"]
 
-OBJECTIVES = ("efe", "certainty_equivalent")
+OBJECTIVES = ("efe", "certainty_equivalent", "risk-ambiguity")
 
 
 def _opt_positive(name, v, allow_zero=False):

@@ -1,0 +1,118 @@
+"""The ``risk-ambiguity`` objective (design.md, "Risk + ambiguity")."""
+
+import numpy as np
+import pytest
+
+from scc_opt import Belief, load_planner, load_scenario
+from scc_opt.errors import ConfigError
+from scc_opt.planning.efe import EFEOptions, EFEPlanner
+
+from .conftest import random_belief
+
+
+def _risk_ambiguity(sc, m, W, xd, U, k):
+    """sum 1/2 |mu - xd|^2_Q + 1/2 tr(Q Sigma) + 1/2 log det R(k, mu) + 1/2 u'R u, plain numpy
+    (open-loop predicted covariances)."""
+    d, g = sc.dynamics, sc.goal
+    A, B, Q = np.array(d.A), np.array(d.B), np.array(d.Q)
+    mu, Sig, out = np.array(m, float), np.array(W, float), 0.0
+    for t in range(U.shape[0]):
+        mu = A @ mu + B @ U[t]
+        Sig = A @ Sig @ A.T + Q
+        e = mu - xd[t]
+        out += 0.5 * e @ g.Q_goal @ e + 0.5 * np.trace(g.Q_goal @ Sig)
+        out += 0.5 * np.log(np.linalg.det(sc.sensing.R(k, mu))) + 0.5 * U[t] @ g.R_goal @ U[t]
+    return out
+
+
+@pytest.mark.parametrize("backend", ["daqp", "clarabel", "cvxpy"])
+@pytest.mark.parametrize("N", [1, 10])
+def test_constant_channel_equals_certainty_equivalent(paper, backend, N):
+    """Same plan, objective higher by sum 1/2 tr(Q Sigma) + 1/2 log det R(k*) exactly."""
+    ce = EFEPlanner(paper, EFEOptions(horizon=N, objective="certainty_equivalent", backend=backend))
+    ra = EFEPlanner(paper, EFEOptions(horizon=N, objective="risk-ambiguity", backend=backend))
+    rng = np.random.default_rng(11)
+    k_star = paper.k_star()
+    for step in (0, 7, 40):
+        b = random_belief(rng, paper, step)
+        p_ce, p_ra = ce.plan(b, step), ra.plan(b, step)
+        assert p_ce.status == p_ra.status == "optimal"
+        np.testing.assert_allclose(p_ra.u_sequence, p_ce.u_sequence, rtol=0, atol=1e-12)
+        xd = paper.desired(np.arange(step + 1, step + N + 1))
+        ref = _risk_ambiguity(paper, b.mean, b.cov, xd, p_ra.u_sequence, k_star)
+        np.testing.assert_allclose(p_ra.objective, ref, rtol=1e-10)
+        # the constant: risk's covariance part and the ambiguity, independent of U
+        Sig, const = np.array(b.cov), 0.0
+        for _ in range(N):
+            Sig = paper.dynamics.A @ Sig @ paper.dynamics.A.T + paper.dynamics.Q
+            const += 0.5 * np.trace(paper.goal.Q_goal @ Sig)
+        const += 0.5 * N * np.log(np.linalg.det(paper.sensing.R(k_star)))
+        np.testing.assert_allclose(p_ra.objective - p_ce.objective, const, rtol=1e-9, atol=1e-9)
+
+
+def test_shipped_ra_planner_runs_and_matches_ce(paper):
+    ra, ce = load_planner("ra-n10", paper), load_planner("ce-n10", paper)
+    b = random_belief(np.random.default_rng(2), paper, 5)
+    np.testing.assert_allclose(ra.plan(b, 5).u, ce.plan(b, 5).u, atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_varying_channel_solves_the_linearised_program(n):
+    """U minimises CE + the ambiguity linearised at the unconstrained CE trajectory
+    (scipy on the dense objective), differs from CE, and the reported objective is exact."""
+    sc = load_scenario("paper", channel="path-loss", path_loss_exponent=n, rho_offset=40)
+    N = 5
+    ra = EFEPlanner(sc, EFEOptions(horizon=N, objective="risk-ambiguity"))
+    ce = EFEPlanner(sc, EFEOptions(horizon=N, objective="certainty_equivalent"))
+    rng = np.random.default_rng(n)
+    b = random_belief(rng, sc, 3)
+    p, p_ce = ra.plan(b, 3), ce.plan(b, 3)
+    xd = sc.desired(np.arange(4, 4 + N))
+    A, B = np.array(sc.dynamics.A), np.array(sc.dynamics.B)
+
+    def means(U):
+        mu, out = np.array(b.mean), []
+        for t in range(N):
+            mu = A @ mu + B @ U[t]
+            out.append(mu)
+        return np.array(out)
+
+    mu_ref = means(p_ce.u_sequence)  # the unconstrained CE trajectory (no constraints here)
+    h = 1e-5  # central differences of 1/2 log det R(k*, x) in x, plain numpy
+    g = np.zeros((N, 4))
+    for t in range(N):
+        for i in range(4):
+            dx = np.zeros(4)
+            dx[i] = h
+            lp = np.log(np.linalg.det(sc.sensing.R(8, mu_ref[t] + dx)))
+            lm = np.log(np.linalg.det(sc.sensing.R(8, mu_ref[t] - dx)))
+            g[t, i] = 0.25 * (lp - lm) / h
+
+    # the linearised objective is quadratic: its minimiser from the dense normal equations,
+    # with the input-to-mean map built column by column from means()
+    mu0 = means(np.zeros((N, 2))).ravel()
+    G = np.stack([means(e.reshape(N, 2)).ravel() - mu0 for e in np.eye(2 * N)], axis=1)
+    Qb = np.kron(np.eye(N), sc.goal.Q_goal)
+    H = G.T @ Qb @ G + np.kron(np.eye(N), sc.goal.R_goal)
+    u_ref = np.linalg.solve(H, -(G.T @ Qb @ (mu0 - xd.ravel()) + G.T @ g.ravel()))
+    np.testing.assert_allclose(p.u_sequence.ravel(), u_ref, rtol=1e-7, atol=1e-8)
+    assert np.abs(p.u_sequence - p_ce.u_sequence).max() > 1e-3  # the channel moved the plan
+    ref = _risk_ambiguity(sc, b.mean, b.cov, xd, p.u_sequence, sc.k_star())
+    np.testing.assert_allclose(p.objective, ref, rtol=1e-10)
+
+
+def test_corridor_refused_with_a_varying_channel():
+    sc = load_scenario("paper", channel="path-loss")
+    with pytest.raises(ConfigError, match="rho_corridor"):
+        EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", rho_corridor=5.0))
+    EFEPlanner(load_scenario("paper"), EFEOptions(objective="risk-ambiguity", rho_corridor=5.0))
+
+
+def test_risk_ambiguity_with_constraints_holds_them():
+    sc = load_scenario("paper", channel="path-loss", path_loss_exponent=4, rho_offset=40)
+    p = EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", a_max=2.0, alpha_max=0.05))
+    b = Belief(sc.desired(0) + np.array([8.0, 0.1, 0.0, 0.0]), np.eye(4) * 0.1)
+    plan = p.plan(b, 0)
+    assert plan.status == "optimal"
+    assert np.abs(plan.u_sequence[:, 0]).max() <= 2.0 + 1e-9
+    assert np.abs(plan.u_sequence[:, 1]).max() <= 0.05 + 1e-9
