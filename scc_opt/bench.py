@@ -8,8 +8,11 @@ itself, never Clarabel's self-reported ``solve_time``), and for the Clarabel
 fast path the time of the data ``update()`` call. Reported: medians and p95
 in milliseconds, ``overhead = plan - solve``, and the ratio
 ``plan / solve`` of the medians. ``efe`` planners are measured with both
-backends. Timings are measurements, not assertions: nothing here fails on a
-slow machine.
+backends. Planners whose plan depends on the channel (type ``joint``, objective
+``risk-ambiguity``) are also measured on the path-loss channel
+(:data:`CHANNEL_SCENARIO`, rows named ``<planner>@path-loss``), and the SCP
+iterations of ``joint`` planners are reported (median, p95, max). Timings are
+measurements, not assertions: nothing here fails on a slow machine.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
-from .model import Scenario
+from .model import Scenario, load_scenario
 from .planning.base import Planner
 from .planning.config import PlannerSpec, config_dirs, load_planner_spec
 from .simulation import simulate
@@ -31,6 +34,14 @@ from .simulation import simulate
 __all__ = ["bench_planner", "run_bench", "run_compare", "shipped_planner_names"]
 
 COMPARE_PLANNERS = ["efe-n10", "ce-n10", "efe-n10-limited", "ce-n10-limited"]
+#: The varying channel the channel-dependent planners are also measured on.
+CHANNEL_SCENARIO = {"channel": "path-loss", "path_loss_exponent": 2}
+
+
+def _channel_dependent(spec: PlannerSpec) -> bool:
+    """True for planners whose plan depends on ``a(mu)`` (type ``joint``, objective
+    ``risk-ambiguity``)."""
+    return spec.type == "joint" or spec.options.get("objective") == "risk-ambiguity"
 
 
 def shipped_planner_names() -> list[str]:
@@ -49,16 +60,19 @@ class _Recorder(Planner):
         self.inner = inner
         self.update_s: list[float] = []
         self.reported_s: list[float] = []
+        self.scp_iters: list[float] = []
 
     def reset(self, rng=None):
         self.inner.reset(rng)
         self.update_s.clear()
         self.reported_s.clear()
+        self.scp_iters.clear()
 
     def plan(self, belief, step):
         p = self.inner.plan(belief, step)
         self.update_s.append(p.update_time_s)
         self.reported_s.append(p.reported_solve_time_s)
+        self.scp_iters.append(float(p.info.get("scp_iterations", np.nan)))
         return p
 
 
@@ -66,7 +80,7 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
     """Latency statistics of one planner spec (see module doc)."""
     planner = _Recorder(spec.build(scenario))
     plan_t, solve_t, upd_t, nodes, gaps = [], [], [], [], []
-    rep_t = []
+    rep_t, scp_it = [], []
     loop_us = []
     for seed in range(repeat):
         t0 = time.perf_counter()
@@ -79,6 +93,7 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
         solve_t.append(run.solve_times[1:])
         upd_t.append(np.array(planner.update_s[1:]))
         rep_t.append(np.array(planner.reported_s[1:]))
+        scp_it.append(np.array(planner.scp_iters[1:]))
         nodes.append(run.nodes[1:])
         gaps.append(run.gaps[1:])
     plan_ms = np.concatenate(plan_t) * 1e3
@@ -104,6 +119,14 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
         "plan_over_solve": med(plan_ms) / med(solve_ms) if med(solve_ms) > 0 else None,
         "loop_overhead_us": med(np.array(loop_us)),
     }
+    it = np.concatenate(scp_it)
+    if np.isfinite(it).any():
+        it = it[np.isfinite(it)]
+        out["scp_iterations"] = {
+            "median": med(it),
+            "p95": float(np.percentile(it, 95)),
+            "max": int(it.max()),
+        }
     nd = np.concatenate(nodes)
     if nd.any():
         g = np.concatenate(gaps)
@@ -147,14 +170,21 @@ def run_bench(
         raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
     specs = _specs(planners)
     scenario = Scenario.paper()
+    varying = load_scenario("paper", **CHANNEL_SCENARIO)
+    runs = []
+    for spec in specs:
+        runs.append((spec, scenario, spec.name))
+        if _channel_dependent(spec):
+            runs.append((spec, varying, f"{spec.name}@{CHANNEL_SCENARIO['channel']}"))
     rows = []
     print(
         f"{'planner':<28} {'plan med':>9} {'p95':>8} {'solve med':>9} {'update':>8}"
         f" {'overhead':>8} {'plan/solve':>10} {'clarabel*':>9} {'loop us':>8}  [ms]",
         file=stream,
     )
-    for spec in specs:
-        r = bench_planner(spec, scenario, steps, repeat)
+    for spec, scen, label in runs:
+        r = bench_planner(spec, scen, steps, repeat)
+        r["planner"] = label
         rows.append(r)
         ratio = f"{r['plan_over_solve']:.2f}" if r["plan_over_solve"] else "n/a"
         rep = r["clarabel_reported_ms"]
@@ -162,6 +192,9 @@ def run_bench(
         extra = ""
         if "nodes" in r:
             extra = f"  nodes med {r['nodes']['median']:.0f} gap max {r['gap']['max']:.2e}"
+        if "scp_iterations" in r:
+            si = r["scp_iterations"]
+            extra += f"  scp iters med {si['median']:g} p95 {si['p95']:g} max {si['max']}"
         print(
             f"{r['planner']:<28} {r['plan_ms']['median']:>9.4f} {r['plan_ms']['p95']:>8.4f}"
             f" {r['solve_ms']['median']:>9.4f} {r['update_ms']['median']:>8.4f}"
@@ -175,6 +208,7 @@ def run_bench(
     )
     doc = {
         "scenario": scenario.name,
+        "channel_scenario": CHANNEL_SCENARIO,
         "steps": steps,
         "repeat": repeat,
         "machine": {"python": platform.python_version(), "processor": platform.machine()},

@@ -1,6 +1,8 @@
 """Options of the sensing rule of a planner (design.md, "Sensing rules"). TOML keys.
 
-sensing : ``"goal-prior"`` (the paper's rule, default) | ``"coupled"``
+sensing : ``"goal-prior"`` (the paper's rule, default) | ``"coupled"`` | ``"joint"`` (the
+    schedule and the trajectory planned together: planner type ``joint``, design.md, "Joint
+    planning (SCP)"; the coupled-only options apply to its sensing block)
 k_min, k_max : per-step subcarrier bounds (default 1 and K)
 integer : ``"exact"`` | ``"round"`` | ``"relaxed"`` (default ``"round"``; coupled only)
 budget : total subcarriers over the planned N measurements (coupled only); it binds each
@@ -28,7 +30,7 @@ from .program import INTEGER_MODES, RELAXATIONS
 
 __all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max", "resolve_k_bounds"]
 
-SENSING_RULES = ("goal-prior", "coupled")
+SENSING_RULES = ("goal-prior", "coupled", "joint")
 #: options read only by the coupled rule
 COUPLED_ONLY = (
     "integer",
@@ -96,7 +98,7 @@ class SensingOptions:
 
     def check_unused(self) -> None:
         """With the goal-prior rule, every coupled-only option must be at its default."""
-        if self.sensing == "coupled":
+        if self.sensing in ("coupled", "joint"):
             return
         defaults = SensingOptions()
         for name in COUPLED_ONLY:

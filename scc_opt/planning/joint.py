@@ -1,0 +1,336 @@
+r"""The ``joint`` planner: the trajectory chosen for the sensing quality it will meet.
+
+design.md, section "Joint planning (SCP)". With ``s = k^2``, the planned means
+``mu_tau(U) = Phi_tau m + G_tau U`` and the information coefficients ``a_tau = a(mu_tau(U))``,
+the plan minimises, in the units of the reported cost ``J = J_c + J_s``,
+
+.. math::
+
+    F(U, s) = 2 J_{ce}(U) + \sum_{\tau=1}^N \Big[ \operatorname{tr}(\Gamma_\tau
+        P_\tau(s, a(\mu(U)))) + \alpha s_\tau - \beta\log(a(\mu_\tau(U))\, s_\tau)
+        + \beta\log\sigma_\theta^2 \Big],
+
+``J_ce(U) = sum_tau 1/2 |mu_tau - x_des|^2_{Q_tau} + 1/2 u' R_goal u`` (the
+certainty-equivalent / risk-ambiguity QP's objective, doubled to the units of ``J``),
+``P_tau`` the Kalman posterior covariances with ``R(s_tau, a_tau)^{-1} = diag(a_tau s_tau,
+1/sigma_theta^2)`` and ``Gamma_tau`` the LQG weights of the coupled program
+(:class:`~scc_opt.planning.sensing.information.CovarianceObjective`). ``F`` is convex in ``s``
+for fixed ``U`` and not convex in ``U`` (through ``a(mu(U))``).
+
+Sequential convex programming, from ``(U^0, k^0)`` = the risk-ambiguity control plan and the
+coupled schedule along its trajectory:
+
+1. control block: with ``s`` fixed, ``f(s, a)`` is linearised in ``U`` around ``U^j``,
+   ``c = sum_tau G_tau' (df/da_tau) grad a(mu_tau)`` with
+   ``df/da_tau = (s_tau / a_tau)(df/ds_tau - alpha)`` (``P`` depends on ``a_tau s_tau`` only),
+   and the QP ``min 2 J_ce(U) + c'U`` s.t. the planner's constraints and the trust region
+   ``|U - U^j|_inf <= Delta`` is solved by DAQP; the step is accepted only if the exact
+   ``F`` decreases (else ``Delta`` shrinks by 4, at most :data:`MAX_SHRINKS` times);
+   ``Delta`` doubles after a step that reached the region's edge with a ratio of actual to
+   predicted decrease above 3/4;
+2. sensing block: the coupled program along ``mu(U^{j+1})`` (integer ``k``, the planner's
+   ``integer`` mode), accepted only if the exact ``F`` decreases; skipped when the control
+   block kept ``U`` (``k`` is then already the program's answer there).
+
+With a constant channel ``a`` does not depend on ``U``, the blocks share no variable and
+the start is the answer (no iteration; ``scp_status = "constant_channel"``).
+
+The exact ``F`` is the Kalman/Riccati recursion (:meth:`CovarianceObjective.forward` with
+``a_tau = a(mu_tau(U))``) plus ``2 J_ce``, so the recorded objective never increases. It
+stops when an iteration lowers ``F`` by less than ``scp_tol * max(1, |F|)`` or after
+``scp_max_iter`` iterations. ``Plan.info``: ``scp_iterations``, ``scp_objective`` (``F``
+after each iteration, the start first), ``scp_status`` (``"converged"``, ``"max_iter"``,
+``"skipped:<status>"`` when the start is a fallback, ``"fallback:<reason>"``).
+
+``Plan.objective`` is the exact ``F`` at the plan (the control program's objective when the
+SCP was skipped or failed). Fallback: a start whose control or sensing status is not optimal
+is returned as it is (the coupled planner's answer, ``scp_status = "skipped:..."``); an
+iterate that is not finite, whose ``k`` leaves ``[k_min, k_max]`` or whose objective is not
+finite is never accepted, so
+the plan is the last accepted iterate (at worst the start) and ``u`` is always finite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..inference import Belief
+from ..validation import as_int, as_positive
+from .base import Plan, PlannerOptions, register
+from .control.options import ControlOptions
+from .control.prediction import planned_means
+from .control.risk_ambiguity import RiskAmbiguityLoop
+from .qp_planner import QPPlanner
+from .sensing.options import SensingOptions, resolve_k_bounds
+from .sensing.rules import make_rule
+
+__all__ = ["JointOptions", "JointPlanner", "SCPResult", "MAX_SHRINKS"]
+
+#: Trust-region reductions tried per control block before the block gives up.
+MAX_SHRINKS = 4
+
+
+@dataclass(frozen=True)
+class JointOptions(ControlOptions, SensingOptions, PlannerOptions):
+    """Options of the ``joint`` planner: :class:`ControlOptions` (``objective`` must be
+    ``"risk-ambiguity"``), :class:`SensingOptions` (``sensing`` must be ``"joint"``; the
+    coupled-only options configure the sensing block), and
+
+    scp_tol : float, default 1e-6
+        Stop when an iteration lowers ``F`` by less than ``scp_tol * max(1, |F|)``.
+    scp_max_iter : int, default 20
+        Largest number of SCP iterations (0: the start alone).
+    trust_region : float, default 1.0
+        Initial half-width ``Delta`` of the box trust region on ``U`` [input units].
+    """
+
+    objective: str = "risk-ambiguity"
+    sensing: str = "joint"
+    scp_tol: float = 1e-6
+    scp_max_iter: int = 20
+    trust_region: float = 1.0
+
+    def __post_init__(self):
+        ControlOptions.__post_init__(self)
+        SensingOptions.__post_init__(self)
+        if self.objective != "risk-ambiguity":
+            raise ConfigError(
+                "the joint planner plans the risk-ambiguity objective; expected"
+                f" 'risk-ambiguity', got {self.objective!r}",
+                field="objective",
+            )
+        if self.sensing != "joint":
+            raise ConfigError(f"expected 'joint', got {self.sensing!r}", field="sensing")
+        if self.channel_aware is False:
+            raise ConfigError(
+                "the joint planner always plans along the trajectory (use type = 'efe' with"
+                " sensing = 'coupled' for the blind baseline)",
+                field="channel_aware",
+            )
+        s = object.__setattr__
+        s(self, "scp_tol", as_positive("scp_tol", self.scp_tol, allow_zero=True))
+        s(self, "scp_max_iter", as_int("scp_max_iter", self.scp_max_iter, minimum=0, maximum=1000))
+        tr = as_positive("trust_region", self.trust_region)
+        if tr > 1e6:
+            raise ConfigError(f"expected at most 1e6, got {tr:g}", field="trust_region")
+        s(self, "trust_region", tr)
+
+
+@dataclass(frozen=True, eq=False)
+class SCPResult:
+    """The SCP's answer: ``U`` (N, 2), ``k`` (N,) int, ``objective`` (the exact ``F``),
+    ``history`` (``F`` after each iteration, the start first), ``iterations``,
+    ``status`` (``"converged"`` or ``"max_iter"``), ``sensing_objective`` (the ``f`` part
+    at the answer), ``qp_solves``, ``sensing_solves`` and ``decision`` (the sensing block's
+    last accepted :class:`~scc_opt.planning.sensing.rules.SensingDecision`, None if the
+    start's schedule was kept)."""
+
+    U: np.ndarray
+    k: np.ndarray
+    objective: float
+    history: tuple
+    iterations: int
+    status: str
+    sensing_objective: float
+    qp_solves: int
+    sensing_solves: int
+    decision: object = None
+
+
+@register
+class JointPlanner(QPPlanner):
+    """Trajectory and sensing schedule planned together by SCP (module docstring)."""
+
+    type_name = "joint"
+    Options = JointOptions
+
+    def __init__(self, scenario, options=None, name=None):
+        super().__init__(scenario, options, name)
+        o = self.options
+        if scenario.sensing.aoa_scales_with_snr and scenario.sensing.varying:
+            raise ConfigError(
+                "the joint planner linearises the ranging information a(x) only; an angle"
+                " variance that scales with the SNR is not supported",
+                field="aoa_scales_with_snr",
+            )
+        self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
+        self.control = RiskAmbiguityLoop(scenario, o.control_options())
+        sopts = dataclasses.replace(o.sensing_options(), sensing="coupled")
+        self.rule = make_rule(scenario, sopts, o.horizon, self.k_max, self.control.problem.Qs[-1])
+        self.program = self.rule.program
+        self.cq = self.control.exact.cq  # the certainty-equivalent condensed QP
+        import daqp
+
+        self._daqp = daqp
+        sens = scenario.sensing
+        self._grad_scale = sens.nominal_info_coeff / sens.snr  # grad a = a0 grad gamma / gamma0
+
+    # ------------------------------------------------------------------ exact objective
+    def _channel(self, m, U):
+        mu = planned_means(self.control.problem.maps, m, U)
+        return mu, np.asarray(self.scenario.sensing.info_coeff(mu), dtype=float)
+
+    def exact_objective(self, m, W, data, U, k) -> tuple[float, float]:
+        """``(F, f)``: the exact joint objective at ``U`` (N, 2), ``k`` (N,) and its sensing
+        part ``f`` (the recursion along ``a(mu(U))``); ``data`` the step's condensed CE QP."""
+        _, a = self._channel(m, U)
+        s = np.asarray(k, dtype=float) ** 2
+        model = self.program._default_model.with_channel(a)
+        f = float(model.forward(W, s[None, :])[0][0])
+        return 2.0 * self.cq.objective(data, U) + f, f
+
+    def linear_term(self, m, W, U, k) -> np.ndarray:
+        r"""``c`` (2N,): the gradient in ``U`` of ``f(s, a(mu(U)))`` at ``U`` (module
+        docstring)."""
+        mu, a = self._channel(m, U)
+        s = np.asarray(k, dtype=float) ** 2
+        model = self.program._default_model.with_channel(a)
+        _, g = model.fg(W, s[None, :])
+        dfda = s / a * (g[0] - model.alpha)  # (N,)
+        grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
+        d = dfda[:, None] * grad_a
+        return self.cq.G.T @ d.ravel()
+
+    # ------------------------------------------------------------------ blocks
+    def _qp(self, data, c, U0, delta):
+        """DAQP on ``min U'HU + (2f + c)'U`` s.t. ``A U <= b``, ``|U - U0|_inf <= delta``."""
+        u0 = U0.ravel()
+        n, mrows = u0.size, data.b.size
+        A = data.A if mrows else np.zeros((0, n))
+        bu = np.concatenate([u0 + delta, data.b])
+        bl = np.concatenate([u0 - delta, np.full(mrows, -1e30)])
+        sense = np.zeros(n + mrows, dtype=np.int32)
+        x, _, flag, _ = self._daqp.solve(2.0 * data.H, 2.0 * data.f + c, A, bu, bl, sense)
+        if int(flag) not in (1, 2):
+            return None
+        x = np.asarray(x, dtype=float)
+        return x.reshape(U0.shape) if np.all(np.isfinite(x)) else None
+
+    def _in_range(self, k) -> bool:
+        k = np.asarray(k)
+        return bool(k.min() >= self.options.k_min and k.max() <= self.k_max)
+
+    def scp(self, m, W, data, U0, k0, fresh: bool = False, max_iter=None) -> SCPResult:
+        """Run the SCP of the module docstring from ``(U0, k0)``; ``data`` the step's
+        condensed CE QP (constraints included); ``fresh`` if ``k0`` is the sensing block's
+        answer at ``U0`` already (its first solve is then skipped); ``max_iter`` default
+        ``scp_max_iter``."""
+        o = self.options
+        U, k = np.array(U0, dtype=float), np.asarray(k0, dtype=int).copy()
+        F, f = self.exact_objective(m, W, data, U, k)
+        hist = [F]
+        delta = o.trust_region
+        status, nqp, nsens, accepted = "max_iter", 0, 0, None
+        for _ in range(o.scp_max_iter if max_iter is None else max_iter):
+            F_start = F
+            # control block
+            c = self.linear_term(m, W, U, k)
+            if np.all(np.isfinite(c)):
+                u = U.ravel()
+                model0 = u @ data.H @ u + (2.0 * data.f + c) @ u
+                for _ in range(MAX_SHRINKS + 1):
+                    Uc = self._qp(data, c, U, delta)
+                    nqp += 1
+                    if Uc is None:
+                        delta *= 0.25
+                        continue
+                    uc = Uc.ravel()
+                    pred = model0 - (uc @ data.H @ uc + (2.0 * data.f + c) @ uc)
+                    Fc, fc = self.exact_objective(m, W, data, Uc, k)
+                    if math.isfinite(Fc) and Fc < F:
+                        edge = np.abs(uc - u).max() >= 0.999 * delta
+                        if edge and pred > 0 and (F - Fc) >= 0.75 * pred:
+                            delta *= 2.0
+                        U, F, f = Uc, Fc, fc
+                        fresh = False
+                        break
+                    delta *= 0.25
+            # sensing block (skipped while k is already the program's answer at this U)
+            if not fresh:
+                mu, _ = self._channel(m, U)
+                dec = self.rule.decide(W, mu)
+                nsens += 1
+                fresh = True
+                if not dec.status.startswith("fallback") and self._in_range(dec.k):
+                    Fk, fk = self.exact_objective(m, W, data, U, dec.k)
+                    if math.isfinite(Fk) and Fk < F:
+                        k, F, f = np.asarray(dec.k, dtype=int).copy(), Fk, fk
+                        accepted = dec
+            hist.append(F)
+            if F_start - F <= o.scp_tol * max(1.0, abs(F)):
+                status = "converged"
+                break
+        return SCPResult(U, k, F, tuple(hist), len(hist) - 1, status, f, nqp, nsens, accepted)
+
+    # ------------------------------------------------------------------ plan
+    def plan(self, belief: Belief, step: int) -> Plan:
+        step = self.check_inputs(belief, step)
+        o = self.options
+        t0 = time.perf_counter()
+        m, W = belief.mean, belief.cov
+        u_prev = self.control.u_prev.copy()
+        res = self.control.solve(belief, step)
+        with np.errstate(all="ignore"):
+            dec = self.rule.decide(W, res.mean)
+        status = res.status
+        if status == "optimal" and dec.status != "optimal":
+            status = f"sensing:{dec.status}"
+        info = {"planned_mean": res.mean, "control_note": res.note, **dec.info}
+        U, k, objective = res.U, dec.k, res.objective
+        if status != "optimal":
+            info.update(scp_iterations=0, scp_objective=[], scp_status=f"skipped:{status}")
+        else:
+            xd = self.control.desired.window(step)
+            try:
+                with np.errstate(all="ignore"):
+                    data = self.cq.fill(m, W, xd, u_prev)
+                    # a constant channel: the blocks share no variable, the start is the answer
+                    iters = o.scp_max_iter if self.scenario.sensing.varying else 0
+                    r = self.scp(m, W, data, U, k, fresh=True, max_iter=iters)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError, ConfigError) as exc:
+                info.update(
+                    scp_iterations=0,
+                    scp_objective=[],
+                    scp_status=f"fallback:{type(exc).__name__}",
+                )
+            else:
+                if math.isfinite(r.objective) and np.all(np.isfinite(r.U)):
+                    U, k, objective = r.U, r.k, r.objective
+                    info["planned_mean"] = planned_means(self.control.problem.maps, m, U)
+                    info["sensing_objective"] = r.sensing_objective
+                    scp_status = r.status if self.scenario.sensing.varying else "constant_channel"
+                    if r.decision is not None:
+                        dec = r.decision
+                else:
+                    scp_status = "fallback:nonfinite"
+                info.update(
+                    scp_iterations=r.iterations,
+                    scp_objective=list(r.history),
+                    scp_status=scp_status,
+                    scp_qp_solves=r.qp_solves,
+                    scp_sensing_solves=r.sensing_solves,
+                )
+        self.control.u_prev = np.asarray(U[0], dtype=float).copy()
+        plan = Plan(
+            u=U[0],
+            k_next=k[0],
+            u_sequence=U,
+            k_sequence=np.asarray(k, dtype=int),
+            status=status,
+            objective=objective,
+            solver="scp:daqp+coupled",
+            solve_time_s=time.perf_counter() - t0,
+            update_time_s=res.solution.update_time_s,
+            iterations=int(info["scp_iterations"]),
+            bound=dec.bound,
+            gap=dec.gap,
+            nodes=dec.nodes,
+            info=info,
+        )
+        return self.checked(plan, step)
