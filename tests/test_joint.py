@@ -247,3 +247,22 @@ def test_refusals():
     with pytest.raises(ConfigError) as exc:
         JointPlanner(sc, JointOptions())
     assert exc.value.field == "aoa_scales_with_snr"
+
+
+def test_constraints_hold_through_the_iterations():
+    """Input box and rate limits enter every control block: the plan keeps them."""
+    sc = _varying(path_loss_exponent=4)
+    opts = JointOptions(horizon=10, a_max=1.0, alpha_max=0.05, da_max=0.5, scp_tol=1e-10)
+    planner = JointPlanner(sc, opts)
+    b = Belief(sc.desired(0) + np.array([6.0, 0.05, 1.0, 0.0]), np.eye(4) * 0.2)
+    u_prev = np.zeros(2)
+    for step in range(3):
+        plan = planner.plan(b, step)
+        U = plan.u_sequence
+        assert plan.status == "optimal"
+        assert np.abs(U[:, 0]).max() <= 1.0 + 1e-9 and np.abs(U[:, 1]).max() <= 0.05 + 1e-9
+        dU = np.diff(np.vstack([u_prev, U]), axis=0)[:, 0]
+        assert np.abs(dU).max() <= 0.5 + 1e-9
+        assert np.all(np.diff(plan.info["scp_objective"]) <= 0)
+        u_prev = U[0]
+        b = Belief(sc.dynamics.A @ b.mean + sc.dynamics.B @ U[0], b.cov)
