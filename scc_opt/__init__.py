@@ -46,6 +46,8 @@ _EXPORTS = {
     "StageConstraint": "planning.control",
     "EFEOptions": "planning.efe",
     "EFEPlanner": "planning.efe",
+    "JointOptions": "planning.joint",
+    "JointPlanner": "planning.joint",
     "OneHotOptions": "planning.onehot",
     "OneHotPlanner": "planning.onehot",
     "CoupledSensing": "planning.sensing",
@@ -62,6 +64,8 @@ __all__ = [
     "CoupledSensing",
     "EFEOptions",
     "EFEPlanner",
+    "JointOptions",
+    "JointPlanner",
     "OneHotOptions",
     "OneHotPlanner",
     "SensingOptions",
@@ -124,6 +128,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     )
     from .planning.control import ConstraintSet, ControlOptions, StageConstraint
     from .planning.efe import EFEOptions, EFEPlanner
+    from .planning.joint import JointOptions, JointPlanner
     from .planning.onehot import OneHotOptions, OneHotPlanner
     from .planning.sensing import CoupledSensing, SensingOptions, SensingResult
     from .simulation import Run, simulate

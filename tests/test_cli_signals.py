@@ -37,6 +37,8 @@ def test_public_names_are_unchanged_and_resolve():
         "SensingOptions",
         # added with user planner plugins
         "PlannerOptions",
+        # added with the joint planner
+        "JointOptions", "JointPlanner",
     }  # fmt: skip
     assert set(scc_opt.__all__) == expected and len(scc_opt.__all__) == len(expected)
     from scc_opt import inference, model, simulation
