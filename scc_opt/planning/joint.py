@@ -181,7 +181,7 @@ class JointPlanner(QPPlanner):
         part ``f`` (the recursion along ``a(mu(U))``); ``data`` the step's condensed CE QP."""
         _, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program._default_model.with_channel(a)
+        model = self.program.objective_model.with_channel(a)
         f = float(model.forward(W, s[None, :])[0][0])
         return 2.0 * self.cq.objective(data, U) + f, f
 
@@ -190,7 +190,7 @@ class JointPlanner(QPPlanner):
         docstring)."""
         mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program._default_model.with_channel(a)
+        model = self.program.objective_model.with_channel(a)
         _, g = model.fg(W, s[None, :])
         dfda = s / a * (g[0] - model.alpha)  # (N,)
         grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
