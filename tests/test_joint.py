@@ -37,20 +37,25 @@ def joint_cost(sc, m, W, xd, Ub, k, gam):
     Ub = np.atleast_2d(Ub)
     M, N = Ub.shape[0], len(k)
     U = Ub.reshape(M, N, 2)
-    mu, P, F = np.tile(m, (M, 1)), np.tile(W, (M, 1, 1)), np.zeros(M)
+    mu, P, F = np.repeat(m[None], M, 0), np.repeat(W[None], M, 0), np.zeros(M)
     for t in range(N):
         mu = mu @ A.T + U[:, t] @ B.T
         e = mu - xd[t]
         F += np.einsum("mi,ij,mj->m", e, g.Q_goal, e)
         F += np.einsum("mi,ij,mj->m", U[:, t], g.R_goal, U[:, t])
         Mm = A @ P @ A.T + Q
-        R = np.zeros((M, 2, 2))
-        R[:, 0, 0] = sens.sigma_r2(k[t], mu)
-        R[:, 1, 1] = sens.aoa_variance(mu)
-        Kg = Mm[:, :, :2] @ np.linalg.inv(Mm[:, :2, :2] + R)
-        P = Mm - Kg @ Mm[:, :2, :]
+        r1 = 1.0 / (sens.info_coeff(mu) * k[t] ** 2)  # sigma_r^2(k, mu)
+        r2 = sens.aoa_variance(mu)
+        s11, s22, s12 = Mm[:, 0, 0] + r1, Mm[:, 1, 1] + r2, Mm[:, 0, 1]
+        det = s11 * s22 - s12 * s12
+        Si = (
+            np.stack([np.stack([s22, -s12], -1), np.stack([-s12, s11], -1)], -2)
+            / det[:, None, None]
+        )
+        MC = Mm[:, :, :2]
+        P = Mm - MC @ Si @ MC.transpose(0, 2, 1)
         F += np.einsum("ij,mji->m", gam[t], P)
-        F += g.alpha * k[t] ** 2 + g.beta * np.log(R[:, 0, 0] * R[:, 1, 1])
+        F += g.alpha * k[t] ** 2 + g.beta * np.log(r1 * r2)
     return F
 
 
