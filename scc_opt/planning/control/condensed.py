@@ -26,10 +26,9 @@ carries ``c' u_prev``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.linalg as sla
+from scipy.linalg.lapack import dposv, dpotrf
 
 from ...model import NU, NX
 from .problem import ControlProblem
@@ -37,19 +36,23 @@ from .problem import ControlProblem
 __all__ = ["CondensedQP", "CondensedData", "kkt_residual"]
 
 
-@dataclass(frozen=True, eq=False)
 class CondensedData:
     """One step's condensed QP: ``min 1/2 U'HU + f'U + const`` s.t. ``A U <= b``.
 
     ``H`` (2N, 2N), ``f`` (2N,), ``A`` (m, 2N), ``b`` (m,), ``const`` the objective's
-    constant (so the value is the original objective).
+    constant (so the value is the original objective). Built every step, so a plain slotted
+    class; treat it as read-only.
     """
 
-    H: np.ndarray
-    f: np.ndarray
-    const: float
-    A: np.ndarray
-    b: np.ndarray
+    __slots__ = ("H", "f", "const", "A", "b", "free_mean")
+
+    def __init__(self, H, f, const, A, b, free_mean=None):
+        self.H, self.f, self.const, self.A, self.b = H, f, const, A, b
+        #: ``Phi m`` (4N,), the planned mean's part without the inputs (None if not kept)
+        self.free_mean = free_mean
+
+    def __repr__(self) -> str:
+        return f"CondensedData(n={self.f.size}, rows={self.b.size}, const={self.const!r})"
 
 
 class CondensedQP:
@@ -64,6 +67,7 @@ class CondensedQP:
         self.G, self.Phi = G, Phi
         Qblk = sla.block_diag(*d.Qs)
         self.R_blk = np.kron(np.eye(N), d.Rg)
+        self._I4 = np.eye(NX)
         if d.efe:
             Lam = np.zeros((NX * N, NX * N))  # x_tau = .. + sum_j A^{tau-1-j} w_j
             for t in range(N):
@@ -112,55 +116,88 @@ class CondensedQP:
         self.A = np.array(rows).reshape(-1, self.nu)
         self._b0 = np.array(lim, dtype=float)
         self._kind = kind
+        # the right-hand side is affine in (u_prev, Phi m, x_des): one matrix per term,
+        # b = b0 + Bu u_prev - Bmu (Phi m) + Bxd X_des
+        nr = len(kind)
+        Bu, Bmu, Bxd = np.zeros((nr, NU)), np.zeros((nr, NX * N)), np.zeros((nr, NX * N))
+        for i, (on, t, c, sgn) in enumerate(kind):
+            if on == "du" and t == 0:
+                Bu[i] = sgn * c
+            elif on in ("x", "dx"):
+                Bmu[i, NX * t : NX * t + NX] = sgn * c
+                if on == "dx":
+                    Bxd[i, NX * t : NX * t + NX] = sgn * c
+        self._Bu = Bu if Bu.any() else None
+        self._Bmu = Bmu if Bmu.any() else None
+        self._Bxd = Bxd if Bxd.any() else None
 
     def fill(self, m, W, xd, u_prev) -> CondensedData:
-        """The step's data from the belief ``N(m, W)``, ``x_des(t+1..t+N)`` (N, 4), ``u_prev``."""
-        N = self.d.N
-        r = self.Phi @ m - xd.ravel()  # Phi m - X_des (4N,)
+        """The step's data from the belief ``N(m, W)``, ``x_des(t+1..t+N)`` (N, 4), ``u_prev``.
+
+        The small factorisations call LAPACK directly (``potrf``, ``posv``: a tenth of the
+        per-call cost of :mod:`numpy.linalg` at 4x4); where LAPACK reports a failure the
+        :mod:`numpy.linalg` call of the same quantity runs instead, so non-PD or
+        non-finite data raise or propagate exactly as there.
+        """
+        Pm = self.Phi @ m  # the planned mean's free part Phi m (4N,)
+        r = Pm - xd.ravel()  # Phi m - X_des
         if self.d.efe:
-            c = np.linalg.cholesky(W)  # W = c c'
-            M = np.eye(NX) + c.T @ self.P0 @ c  # I + L' C0^-1 L >= I
-            Mi = np.linalg.inv(M)
-            KG = c.T @ self.K0  # L' C0^-1 G (4, 2N)
-            MiKG = Mi @ KG
+            c, info = dpotrf(W, lower=1, clean=1)  # W = c c'
+            if info:
+                c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
+            cT = c.T
+            M = cT @ self.P0 @ c + self._I4  # I + L' C0^-1 L >= I
+            KG = cT @ self.K0  # L' C0^-1 G (4, 2N)
+            Lr = cT @ (self.C0iPhi.T @ r)  # L' C0^-1 r (4,)
+            rhs = np.empty((NX, self.nu + 1))
+            rhs[:, : self.nu] = KG
+            rhs[:, self.nu] = Lr
+            _, X, info = dposv(M, rhs, lower=1)  # M^-1 [KG, Lr] by Cholesky
+            if info:  # M not PD: only with non-finite entries; as numpy.linalg.inv
+                Mi = np.linalg.inv(M)
+                MiKG, MiLr = Mi @ KG, Mi @ Lr
+            else:
+                MiKG, MiLr = X[:, : self.nu], X[:, self.nu]
             H = self.H0 - KG.T @ MiKG  # G' S^-1 G + R (Woodbury)
-            Lr = c.T @ (self.C0iPhi.T @ r)  # L' C0^-1 r (4,)
-            MiLr = Mi @ Lr
             f = self.C0iG.T @ r - KG.T @ MiLr  # G' S^-1 r
             const = 0.5 * float(r @ (self.C0i @ r) - Lr @ MiLr)  # 1/2 r' S^-1 r
-        else:
+            H = 0.5 * (H + H.T)
+        else:  # H0 is symmetric already (symmetrised once)
             H = self.H0
             f = self.QG.T @ r
             const = 0.5 * float(r @ self.Qblk @ r)
-        H = 0.5 * (H + H.T)
-        b = self._b0.copy()
+        b = self._b0
         if b.size:
-            mu0 = (self.Phi @ m).reshape(N, NX)  # planned mean's free part Phi_tau m
-            for i, (on, t, c, sgn) in enumerate(self._kind):
-                if on == "du" and t == 0:
-                    b[i] += sgn * (c @ u_prev)
-                elif on == "x":
-                    b[i] -= sgn * (c @ mu0[t])
-                elif on == "dx":
-                    b[i] -= sgn * (c @ (mu0[t] - xd[t]))
-        return CondensedData(H, f, const, self.A, b)
+            b = b.copy()
+            if self._Bu is not None:  # rate rows at tau = 0 carry u_prev
+                b += self._Bu @ u_prev
+            if self._Bmu is not None:  # state rows: the planned mean's free part Phi_tau m
+                b -= self._Bmu @ Pm
+            if self._Bxd is not None:  # dx rows: x_des moved to the right-hand side
+                b += self._Bxd @ xd.ravel()
+        return CondensedData(H, f, const, self.A, b, Pm)
 
-    def objective(self, data: CondensedData, U) -> float:
+    def objective(self, data: CondensedData, U, Hu=None) -> float:
+        """``1/2 U'HU + f'U + const`` at ``U``; ``Hu``, if given, is ``H @ U`` (2N,)."""
         u = np.asarray(U).ravel()
-        return float(0.5 * u @ data.H @ u + data.f @ u + data.const)
+        if Hu is None:
+            Hu = data.H @ u
+        return float(u @ (0.5 * Hu + data.f) + data.const)
 
 
-def kkt_residual(data: CondensedData, U, z=None) -> float:
+def kkt_residual(data: CondensedData, U, z=None, Hu=None) -> float:
     r"""Relative KKT residual of ``U`` (and multipliers ``z >= 0`` of ``A U <= b``).
 
     The largest of the stationarity residual ``|H U + f + A' z|_inf`` over
     ``max(1, |H U|_inf, |f|_inf, |A' z|_inf)``, the primal violation ``max(A U - b, 0)`` and
     the complementarity ``|z (b - A U)|_inf``, both over ``max(1, |b|_inf)``. Without ``z``
-    the multipliers are those of the active rows by least squares.
+    the multipliers are those of the active rows by least squares. ``Hu``, if given, is
+    ``H @ U`` (2N,), already computed by the caller.
     """
     u = np.asarray(U, dtype=float).ravel()
     H, f, A, b = data.H, data.f, data.A, data.b
-    Hu = H @ u
+    if Hu is None:
+        Hu = H @ u
     g = Hu + f
     if b.size == 0:  # stationarity alone
         return float(np.abs(g).max() / max(1.0, np.abs(Hu).max(), np.abs(f).max()))

@@ -84,8 +84,10 @@ class ControlLoop:
     def _certify(self, sol, m, W, xd):
         """``(U, status, note, data)`` after the KKT certificate of an ``optimal`` point
         (``data`` the condensed QP it was checked on)."""
+        Hu = None
         if self.exact is self.backend:
             data = self.backend.last_data
+            Hu = self.backend.last_Hu  # H @ sol.u, computed once by the backend
         else:
             data = self.exact.cq.fill(m, W, xd, self.u_prev)
         U = sol.u
@@ -102,7 +104,7 @@ class ControlLoop:
             alt = self.exact.solve(m, W, xd, self.u_prev)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
                 return alt.u, "optimal", "resolved:daqp", data
-        if kkt_residual(data, U, sol.duals) <= KKT_TOL:
+        if kkt_residual(data, U, sol.duals, Hu) <= KKT_TOL:
             return U, "optimal", None, data
         pol = polish(data, U)
         if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from ....errors import ConfigError
 from ....model import NU
@@ -66,13 +67,17 @@ class DaqpBackend:
         """Forget the warm start and the cached factorisation."""
         self._sense = np.zeros(self._m, dtype=np.int32)
         self._affine = None  # ce: u = -H0^-1 f, built on first use
+        self.last_data = self.last_Hu = None
 
     def _linear_solve(self, H, f):
         if not self.problem.efe:  # ce: H is constant, u = -H^-1 f is one affine map
             if self._affine is None:
                 self._affine = -np.linalg.inv(self.cq.H0)
             return self._affine @ f
-        return np.linalg.solve(H, -f)
+        # H is symmetric positive definite (>= the block diagonal of R_goal): one Cholesky
+        # solve by LAPACK directly; numpy.linalg (LU) where LAPACK reports H not PD
+        _, u, info = dposv(H, -f)
+        return np.linalg.solve(H, -f) if info else u
 
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
         data = self.cq.fill(m, W, xd, u_prev)
@@ -83,6 +88,7 @@ class DaqpBackend:
         data = self.cq.fill(m, W, xd, u_prev)
         t_fill = time.perf_counter() - t0
         self.last_data = data  # reused by the KKT certificate of the control loop
+        self.last_Hu = None  # H @ u of the returned point, where computed here
         N = self.problem.N
         t0 = time.perf_counter()
         if self._m == 0:
@@ -104,8 +110,12 @@ class DaqpBackend:
                 self._sense[:] = 0
                 u = np.full(NU * N, np.nan) if not np.all(np.isfinite(u)) else u
         U = u.reshape(N, NU)
-        obj = self.cq.objective(data, U) if np.all(np.isfinite(U)) else np.nan
-        means = (self.cq.Phi @ m + self.cq.G @ u).reshape(N, -1)
+        if np.isfinite(u).all():
+            self.last_Hu = Hu = data.H @ u
+            obj = self.cq.objective(data, U, Hu)
+        else:
+            obj = np.nan
+        means = (data.free_mean + self.cq.G @ u).reshape(N, -1)
         viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0))) if self._m else 0.0
         return QPSolution(
             U, means, status, obj, dt, iters, t_fill, violation=viol, duals=np.maximum(lam, 0)
