@@ -103,6 +103,36 @@ def test_checked_refuses_non_finite_and_out_of_range_plans():
         planner.checked(bad_k, 3)
 
 
+def test_plan_init_follows_the_fields():
+    """Plan's hand-written __init__ takes the dataclass fields in order, with their defaults,
+    converts and validates as documented, and the instance stays frozen."""
+    import dataclasses
+    import inspect
+
+    fields = dataclasses.fields(Plan)
+    params = list(inspect.signature(Plan.__init__).parameters.values())[1:]
+    assert [p.name for p in params] == [f.name for f in fields]
+    for p, f in zip(params, fields, strict=True):
+        if f.default is not dataclasses.MISSING:
+            assert p.default == f.default or (np.isnan(p.default) and np.isnan(f.default)), f.name
+        elif f.default_factory is not dataclasses.MISSING:
+            assert p.default is None, f.name  # None -> a fresh dict
+        else:
+            assert p.default is inspect.Parameter.empty, f.name
+    a, b = Plan([1, 2], np.int64(7), [[1, 2]], [7], "optimal"), Plan([1, 2], 7, [[1, 2]], [7], "x")
+    assert a.u.dtype == float and a.u.shape == (2,) and a.u_sequence.shape == (1, 2)
+    assert type(a.k_next) is int and a.k_next == 7 and a.info == {} and a.info is not b.info
+    assert np.isnan(a.objective) and a.solver == "closed-form" and a.nodes == 0
+    c = dataclasses.replace(a, u=np.array([3.0, 4.0]), info={"x": 1})
+    assert c.u.tolist() == [3.0, 4.0] and c.info == {"x": 1} and c.k_sequence.tolist() == [7]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.u = np.zeros(2)
+    with pytest.raises(ValueError, match="k_sequence"):
+        Plan([1, 2], 7, [[1, 2]], [], "optimal")
+    with pytest.raises(ValueError):
+        Plan([1, 2, 3], 7, [[1, 2]], [7], "optimal")  # u is not (2,)
+
+
 @pytest.mark.parametrize("step", [-1, 1.5, True, "3", 10**10])
 def test_step_is_validated(step):
     planner = load_planner("efe-n10", Scenario.paper())

@@ -31,7 +31,7 @@ OPTIMAL_STATUSES = ("optimal", "closed_form")
 MAX_STEP = 10**9
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class Plan:
     """Result of one planning step (design.md, "Planner protocol").
 
@@ -86,16 +86,49 @@ class Plan:
     nodes: int = 0
     info: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self):
-        u = np.asarray(self.u, dtype=float).reshape(NU)
-        useq = np.asarray(self.u_sequence, dtype=float).reshape(-1, NU)
-        kseq = np.asarray(self.k_sequence)
+    def __init__(
+        self,
+        u,
+        k_next,
+        u_sequence,
+        k_sequence,
+        status,
+        objective=math.nan,
+        solver="closed-form",
+        solve_time_s=0.0,
+        update_time_s=0.0,
+        reported_solve_time_s=math.nan,
+        iterations=0,
+        bound=math.nan,
+        gap=math.nan,
+        nodes=0,
+        info=None,
+    ):
+        # the fields' order and defaults, written out: a plan is built every step, and one
+        # update of the instance dict costs half of the 15 frozen setattr calls of the
+        # generated __init__ (tests/test_planner_guards.py keeps the two in step)
+        u = np.asarray(u, dtype=float).reshape(NU)
+        useq = np.asarray(u_sequence, dtype=float).reshape(-1, NU)
+        kseq = np.asarray(k_sequence)
         if kseq.ndim != 1 or kseq.size < 1:
             raise ValueError("k_sequence must be a non-empty 1-D array")
-        object.__setattr__(self, "u", u)
-        object.__setattr__(self, "u_sequence", useq)
-        object.__setattr__(self, "k_sequence", kseq)
-        object.__setattr__(self, "k_next", int(self.k_next))
+        self.__dict__.update(
+            u=u,
+            k_next=int(k_next),
+            u_sequence=useq,
+            k_sequence=kseq,
+            status=status,
+            objective=objective,
+            solver=solver,
+            solve_time_s=solve_time_s,
+            update_time_s=update_time_s,
+            reported_solve_time_s=reported_solve_time_s,
+            iterations=iterations,
+            bound=bound,
+            gap=gap,
+            nodes=nodes,
+            info={} if info is None else info,
+        )
 
     @property
     def ok(self) -> bool:
@@ -179,7 +212,8 @@ class Planner(ABC):
                 " plan for"
             )
         k, (lo, hi) = plan.k_sequence, self.k_bounds
-        if k.dtype.kind not in "iu" or plan.k_next != k[0] or not lo <= k.min() <= k.max() <= hi:
+        kl = k.tolist()  # a few Python ints: min/max without two numpy reductions
+        if k.dtype.kind not in "iu" or plan.k_next != kl[0] or not lo <= min(kl) <= max(kl) <= hi:
             raise PlanningError(
                 f"planner {self.name!r} at step {step}: subcarriers {k!r} outside {lo}..{hi}"
             )

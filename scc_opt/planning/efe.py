@@ -78,10 +78,10 @@ class EFEPlanner(QPPlanner):
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)
-        res = self.control.solve(belief, step)
-        U, status, sol = res.U, res.status, res.solution
-        with np.errstate(all="ignore"):  # a broken program shows as a fallback status
+        with np.errstate(all="ignore"):  # overflow shows as a (fallback) status, not a warning
+            res = self.control.solve(belief, step, silence=False)
             dec = self.rule.decide(belief.cov)
+        U, status, sol = res.U, res.status, res.solution
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"
         info = {"planned_mean": res.mean, "control_note": res.note, **dec.info}

@@ -85,6 +85,9 @@ class CondensedQP:
             # with L = Phi chol(W) = Phi c: L' C0^-1 L = c' P0 c and L' C0^-1 G = c' K0
             self.P0 = Phi.T @ self.C0iPhi  # (4, 4)
             self.K0 = self.C0iPhi.T @ G  # (4, 2N)
+            self._K0T = np.ascontiguousarray(self.K0.T)
+            # one product with r gives G' C0^-1 r, Phi' C0^-1 r and C0^-1 r
+            self._Tr = np.vstack([self.C0iG.T, self.C0iPhi.T, self.C0i])
         else:
             self.Qblk = Qblk
             self.QG = Qblk @ G
@@ -142,25 +145,24 @@ class CondensedQP:
         Pm = self.Phi @ m  # the planned mean's free part Phi m (4N,)
         r = Pm - xd.ravel()  # Phi m - X_des
         if self.d.efe:
+            nu = self.nu
+            Tr = self._Tr @ r
+            g0, a, C0ir = Tr[:nu], Tr[nu : nu + NX], Tr[nu + NX :]  # G'C0^-1 r, Phi'C0^-1 r
             c, info = dpotrf(W, lower=1, clean=1)  # W = c c'
             if info:
                 c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
             cT = c.T
             M = cT @ self.P0 @ c + self._I4  # I + L' C0^-1 L >= I
-            KG = cT @ self.K0  # L' C0^-1 G (4, 2N)
-            Lr = cT @ (self.C0iPhi.T @ r)  # L' C0^-1 r (4,)
-            rhs = np.empty((NX, self.nu + 1))
-            rhs[:, : self.nu] = KG
-            rhs[:, self.nu] = Lr
-            _, X, info = dposv(M, rhs, lower=1)  # M^-1 [KG, Lr] by Cholesky
+            # L' C0^-1 G = c' K0 and L' C0^-1 r = c' a, so the Woodbury term is
+            # G' C0^-1 L M^-1 L' C0^-1 G = K0' D K0 with D = c M^-1 c' (4x4)
+            _, X, info = dposv(M, cT, lower=1)  # M^-1 c' by Cholesky
             if info:  # M not PD: only with non-finite entries; as numpy.linalg.inv
-                Mi = np.linalg.inv(M)
-                MiKG, MiLr = Mi @ KG, Mi @ Lr
-            else:
-                MiKG, MiLr = X[:, : self.nu], X[:, self.nu]
-            H = self.H0 - KG.T @ MiKG  # G' S^-1 G + R (Woodbury)
-            f = self.C0iG.T @ r - KG.T @ MiLr  # G' S^-1 r
-            const = 0.5 * float(r @ (self.C0i @ r) - Lr @ MiLr)  # 1/2 r' S^-1 r
+                X = np.linalg.inv(M) @ cT
+            D = c @ X
+            KD = self._K0T @ D
+            H = self.H0 - KD @ self.K0  # G' S^-1 G + R (Woodbury)
+            f = g0 - KD @ a  # G' S^-1 r
+            const = 0.5 * float(r @ C0ir - a @ (D @ a))  # 1/2 r' S^-1 r
             H = 0.5 * (H + H.T)
         else:  # H0 is symmetric already (symmetrised once)
             H = self.H0

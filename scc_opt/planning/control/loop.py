@@ -33,11 +33,12 @@ __all__ = ["ControlLoop", "ControlResult", "DesiredTable", "KKT_TOL"]
 KKT_TOL = 1e-9
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class ControlResult:
     """What the control loop applies: ``U`` (N, 2), ``status``, the planned ``mean``
     (N, 4) and ``objective`` at ``U``, the backend's raw ``solution``, and ``note``
-    (``"polished"``, ``"resolved:daqp"`` or None)."""
+    (``"polished"``, ``"resolved:daqp"`` or None). Built every step: slotted, read-only by
+    convention."""
 
     U: np.ndarray
     status: str
@@ -115,12 +116,15 @@ class ControlLoop:
                 return alt.u, "optimal", "resolved:daqp", data
         return U, "fallback:kkt", None, data
 
-    def solve(self, belief: Belief, step: int) -> ControlResult:
-        """Solve and apply the rules of the module docstring."""
+    def solve(self, belief: Belief, step: int, *, silence: bool = True) -> ControlResult:
+        """Solve and apply the rules of the module docstring. Overflow shows up as a status,
+        never a warning: ``silence=False`` when the caller already runs under
+        ``np.errstate(all="ignore")``."""
         xd = self.desired.window(step)
-        m, W = belief.mean, belief.cov
-        with np.errstate(all="ignore"):  # overflow shows up as a status, never a warning
-            return self._solve(m, W, xd)
+        if not silence:
+            return self._solve(belief.mean, belief.cov, xd)
+        with np.errstate(all="ignore"):
+            return self._solve(belief.mean, belief.cov, xd)
 
     def _solve(self, m, W, xd) -> ControlResult:
         try:
@@ -131,7 +135,7 @@ class ControlLoop:
             msg = f"numerical_error ({type(exc).__name__})"
             sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
         status, U, note, data = sol.status, sol.u, None, None
-        finite = bool(np.all(np.isfinite(U)))
+        finite = bool(np.isfinite(U).all())
         if status == "optimal" and finite:
             U, status, note, data = self._certify(sol, m, W, xd)
         elif status == "optimal_inaccurate" and finite:

@@ -27,9 +27,9 @@ CLARABEL_STATUS = {
 INACCURATE_MAX_VIOLATION = 1e-6
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class QPSolution:
-    """Raw result of one QP solve.
+    """Raw result of one QP solve (built every step: slotted, read-only by convention).
 
     Attributes
     ----------

@@ -21,9 +21,10 @@ from .program import CoupledSensing
 __all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule"]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class SensingDecision:
-    """A rule's planned ``k`` (N,) int with its diagnostics (NaN/0 where not applicable)."""
+    """A rule's planned ``k`` (N,) int with its diagnostics (NaN/0 where not applicable).
+    Built every step: slotted, read-only by convention."""
 
     k: np.ndarray
     status: str = "optimal"

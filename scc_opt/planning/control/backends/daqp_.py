@@ -116,7 +116,9 @@ class DaqpBackend:
         else:
             obj = np.nan
         means = (data.free_mean + self.cq.G @ u).reshape(N, -1)
-        viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0))) if self._m else 0.0
-        return QPSolution(
-            U, means, status, obj, dt, iters, t_fill, violation=viol, duals=np.maximum(lam, 0)
-        )
+        if self._m:
+            viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0)))
+            lam = np.maximum(lam, 0.0)
+        else:
+            viol = 0.0
+        return QPSolution(U, means, status, obj, dt, iters, t_fill, violation=viol, duals=lam)
