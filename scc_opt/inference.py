@@ -36,6 +36,16 @@ __all__ = [
 ]
 
 _LOG_2PI = math.log(2 * math.pi)
+_EYE: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """A read-only ``n x n`` identity, built once per size."""
+    if n not in _EYE:
+        eye = np.eye(n)
+        eye.setflags(write=False)
+        _EYE[n] = eye
+    return _EYE[n]
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,12 +174,13 @@ def update(
     WC = W_pred @ C.T  # W- C'
     S = C @ WC + R  # innovation covariance
     if S.shape == (2, 2):
-        s11, s22 = S[0, 0], S[1, 1]
-        s12 = 0.5 * (S[0, 1] + S[1, 0])
+        (s11, s12a), (s12b, s22) = S.tolist()  # Python floats: the same IEEE arithmetic
+        s12 = 0.5 * (s12a + s12b)
         det = s11 * s22 - s12 * s12
         if not (s11 > 0 and det > 0):
             raise np.linalg.LinAlgError("innovation covariance is not positive definite")
-        Si = np.array([[s22, -s12], [-s12, s11]]) / det
+        b = -s12 / det
+        Si = np.array([[s22 / det, b], [b, s11 / det]])
         logdet_S = math.log(det)
     else:
         L = np.linalg.cholesky(S)
@@ -179,11 +190,11 @@ def update(
     r = y - C @ m_pred
     K = WC @ Si  # K = W- C' S^-1
     m = m_pred + K @ r
-    IKC = np.eye(m.size) - K @ C
+    IKC = _eye(m.size) - K @ C
     W = IKC @ W_pred @ IKC.T + K @ R @ K.T  # Joseph form
     W = 0.5 * (W + W.T)
-    F = 0.5 * (r @ Si @ r + logdet_S + y.size * _LOG_2PI)
-    return m, W, float(F)
+    F = 0.5 * (float(r @ Si @ r) + logdet_S + y.size * _LOG_2PI)
+    return m, W, F
 
 
 def posterior_covariance(W_pred: np.ndarray, C: np.ndarray, R: np.ndarray) -> np.ndarray:

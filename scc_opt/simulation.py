@@ -196,8 +196,9 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, R_k, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
-        # one finiteness test per step: a sum is finite only if every term is
-        total = u.sum() + x[t + 1].sum() + means[t + 1].sum() + covs[t + 1].sum()
+        # one finiteness test per step: a sum is finite only if every term is (u is
+        # finite, tested above)
+        total = x[t + 1].sum() + means[t + 1].sum() + covs[t + 1].sum()
         if not math.isfinite(total + jc[t] + js[t] + vfe[t]):
             raise stop(t, _non_finite(u, x[t + 1], means[t + 1], covs[t + 1], jc[t], vfe[t]))
         us[t], ks[t] = u, k

@@ -122,7 +122,10 @@ def short_repr(value, limit: int = 60) -> str:
 
 def frozen_array(a: np.ndarray) -> np.ndarray:
     """Return a read-only float copy of ``a``."""
-    out = np.array(a, dtype=float, copy=True)
+    if type(a) is np.ndarray:  # the common case, a third of np.array's call cost
+        out = a.astype(float)  # always a copy
+    else:
+        out = np.array(a, dtype=float, copy=True)
     out.setflags(write=False)
     return out
 
