@@ -268,3 +268,90 @@ def test_a_run_does_not_depend_on_earlier_runs(name, backend):
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(a.k, b.k)
     assert a.total_cost == b.total_cost
+
+
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+@pytest.mark.parametrize("scale", [1e-8, 1e-3, 1.0, 1e4])
+def test_condensed_data_equals_dense_form(paper, objective, scale):
+    """The per-step condensed H and f (LAPACK fast path, Woodbury term) against the dense
+    form built with explicit inverses, over random beliefs of several scales."""
+    rng = np.random.default_rng(7)
+    planner = make(paper, horizon=6, objective=objective)
+    cq = planner.control.exact.cq
+    for step in (0, 3, 17):
+        b = random_belief(rng, paper, step)
+        W = scale * np.array(b.cov)
+        H_ref, f_ref, _, _ = dense_qp(paper, b.mean, W, step, 6, objective)
+        data = cq.fill(b.mean, W, planner.control.desired.window(step), np.zeros(2))
+        np.testing.assert_allclose(data.H, H_ref, rtol=1e-9, atol=1e-9 * np.abs(H_ref).max())
+        np.testing.assert_allclose(data.f, f_ref, rtol=1e-9, atol=1e-9 * np.abs(f_ref).max())
+        assert np.array_equal(data.H, data.H.T)
+        u_ref = np.linalg.solve(H_ref, -f_ref)
+        u = planner.control.exact.solve(
+            b.mean, W, planner.control.desired.window(step), np.zeros(2)
+        ).u.ravel()
+        np.testing.assert_allclose(u, u_ref, rtol=1e-8, atol=1e-10 * np.abs(u_ref).max())
+
+
+def test_condensed_rows_are_the_constraints(paper):
+    """A U <= b of the condensed QP equals the constraints written on u, du, the planned
+    mean mu and mu - x_des row by row (values and limits), for random U and beliefs."""
+    rng = np.random.default_rng(3)
+    N = 5
+    planner = make(
+        paper, horizon=N, a_max=20.0, alpha_max=1.0, da_max=10.0, dalpha_max=0.5,
+        rho_min=10.0, v_rho_max=25.0, rho_corridor=3.0,
+    )  # fmt: skip
+    cq = planner.control.exact.cq
+    assert {k[0] for k in cq._kind} == {"u", "du", "x", "dx"}
+    for step in (0, 9):
+        b = random_belief(rng, paper, step)
+        xd = planner.control.desired.window(step)
+        u_prev = rng.normal(0, 1, 2)
+        data = cq.fill(b.mean, b.cov, xd, u_prev)
+        U = rng.normal(0, 5, (N, 2))
+        mu = cq.Phi @ b.mean + cq.G @ U.ravel()
+        mu = mu.reshape(N, 4)
+        want = []
+        for on, t, c, sgn in cq._kind:
+            if on == "u":
+                z = U[t]
+            elif on == "du":
+                z = U[t] - (U[t - 1] if t else u_prev)
+            elif on == "x":
+                z = mu[t]
+            else:
+                z = mu[t] - xd[t]
+            want.append(sgn * (c @ z))
+        want = np.array(want) - cq._b0  # value - limit (<= 0 when the row holds)
+        got = data.A @ U.ravel() - data.b
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
+
+
+def test_kkt_certified_decides_as_kkt_residual(paper):
+    """The short-cut decision equals ``kkt_residual <= tol`` for residuals around the
+    tolerance, large and small scales, and non-finite points."""
+    from scc_opt.planning.control.condensed import kkt_certified, kkt_residual
+
+    rng = np.random.default_rng(5)
+    planner = make(paper, horizon=4)
+    cq = planner.control.exact.cq
+    b = random_belief(rng, paper, 2)
+    data = cq.fill(b.mean, b.cov, planner.control.desired.window(2), np.zeros(2))
+    u0 = np.linalg.solve(data.H, -data.f)
+    decided = set()
+    for _ in range(400):
+        scale = 10 ** rng.uniform(-14, -5)
+        U = u0 + scale * rng.standard_normal(u0.size)
+        if rng.uniform() < 0.3:
+            U = U * 10 ** rng.uniform(2, 8)  # large |H U|: the denominator matters
+        want = kkt_residual(data, U) <= 1e-9
+        assert kkt_certified(data, U, tol=1e-9) == want
+        assert kkt_certified(data, U, Hu=data.H @ U, tol=1e-9) == want
+        decided.add(want)
+    assert decided == {True, False}
+    for bad in (np.nan, np.inf):
+        U = u0.copy()
+        U[0] = bad
+        with np.errstate(all="ignore"):  # as in the control loop
+            assert not kkt_certified(data, U) and not kkt_residual(data, U) <= 1e-9

@@ -33,7 +33,7 @@ from scipy.linalg.lapack import dposv, dpotrf
 from ...model import NU, NX
 from .problem import ControlProblem
 
-__all__ = ["CondensedQP", "CondensedData", "kkt_residual"]
+__all__ = ["CondensedQP", "CondensedData", "kkt_residual", "kkt_certified"]
 
 
 class CondensedData:
@@ -218,6 +218,22 @@ def kkt_residual(data: CondensedData, U, z=None, Hu=None) -> float:
     prim = max(0.0, -slack.min(initial=0.0)) / bscale
     comp = np.abs(z * slack).max(initial=0.0) / (bscale * max(1.0, np.abs(z).max(initial=0.0)))
     return float(max(stat, prim, comp))
+
+
+def kkt_certified(data: CondensedData, U, z=None, Hu=None, tol: float = 1e-9) -> bool:
+    """``kkt_residual(data, U, z, Hu) <= tol``, decided with fewer reductions where there
+    are no inequality rows: the stationarity residual's denominator is at least 1, so
+    ``|H U + f|_inf <= tol`` certifies without the two norms of the denominator (NaN and
+    inf fail, as in :func:`kkt_residual`)."""
+    if data.b.size == 0:
+        u = np.asarray(U, dtype=float).ravel()
+        if Hu is None:
+            Hu = data.H @ u
+        gmax = float(np.abs(Hu + data.f).max())
+        if gmax <= tol:
+            return True
+        return gmax / max(1.0, np.abs(Hu).max(), np.abs(data.f).max()) <= tol
+    return kkt_residual(data, U, z, Hu) <= tol
 
 
 def polish(data: CondensedData, U, act_tol: float = 1e-6):

@@ -13,6 +13,7 @@ still fails gets ``fallback:kkt``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from ...inference import Belief
 from ...model import NU
 from .backends import BACKENDS, DaqpBackend
-from .condensed import kkt_residual, polish
+from .condensed import kkt_certified, kkt_residual, polish
 from .constraints import clip_inputs
 from .options import ControlOptions
 from .prediction import planned_means
@@ -105,7 +106,7 @@ class ControlLoop:
             alt = self.exact.solve(m, W, xd, self.u_prev)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
                 return alt.u, "optimal", "resolved:daqp", data
-        if kkt_residual(data, U, sol.duals, Hu) <= KKT_TOL:
+        if kkt_certified(data, U, sol.duals, Hu, KKT_TOL):
             return U, "optimal", None, data
         pol = polish(data, U)
         if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
@@ -135,7 +136,8 @@ class ControlLoop:
             msg = f"numerical_error ({type(exc).__name__})"
             sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
         status, U, note, data = sol.status, sol.u, None, None
-        finite = bool(np.isfinite(U).all())
+        # a finite sum means every entry is finite; only otherwise test them one by one
+        finite = math.isfinite(U.sum()) or bool(np.isfinite(U).all())
         if status == "optimal" and finite:
             U, status, note, data = self._certify(sol, m, W, xd)
         elif status == "optimal_inaccurate" and finite:

@@ -14,6 +14,7 @@ DAQP exit flags map to our statuses: 1 and 2 (optimal, soft optimal) -> ``optima
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -110,9 +111,9 @@ class DaqpBackend:
                 self._sense[:] = 0
                 u = np.full(NU * N, np.nan) if not np.all(np.isfinite(u)) else u
         U = u.reshape(N, NU)
-        if np.isfinite(u).all():
+        if math.isfinite(u.sum()) or np.isfinite(u).all():  # a finite sum: all finite
             self.last_Hu = Hu = data.H @ u
-            obj = self.cq.objective(data, U, Hu)
+            obj = self.cq.objective(data, u, Hu)
         else:
             obj = np.nan
         means = (data.free_mean + self.cq.G @ u).reshape(N, -1)
