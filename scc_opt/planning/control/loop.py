@@ -13,6 +13,7 @@ still fails gets ``fallback:kkt``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from ...inference import Belief
 from ...model import NU
 from .backends import BACKENDS, DaqpBackend
-from .condensed import kkt_residual, polish
+from .condensed import kkt_certified, kkt_residual, polish
 from .constraints import clip_inputs
 from .options import ControlOptions
 from .prediction import planned_means
@@ -33,11 +34,12 @@ __all__ = ["ControlLoop", "ControlResult", "DesiredTable", "KKT_TOL"]
 KKT_TOL = 1e-9
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class ControlResult:
     """What the control loop applies: ``U`` (N, 2), ``status``, the planned ``mean``
     (N, 4) and ``objective`` at ``U``, the backend's raw ``solution``, and ``note``
-    (``"polished"``, ``"resolved:daqp"`` or None)."""
+    (``"polished"``, ``"resolved:daqp"`` or None). Built every step: slotted, read-only by
+    convention."""
 
     U: np.ndarray
     status: str
@@ -84,8 +86,10 @@ class ControlLoop:
     def _certify(self, sol, m, W, xd):
         """``(U, status, note, data)`` after the KKT certificate of an ``optimal`` point
         (``data`` the condensed QP it was checked on)."""
+        Hu = None
         if self.exact is self.backend:
             data = self.backend.last_data
+            Hu = self.backend.last_Hu  # H @ sol.u, computed once by the backend
         else:
             data = self.exact.cq.fill(m, W, xd, self.u_prev)
         U = sol.u
@@ -102,7 +106,7 @@ class ControlLoop:
             alt = self.exact.solve(m, W, xd, self.u_prev)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
                 return alt.u, "optimal", "resolved:daqp", data
-        if kkt_residual(data, U, sol.duals) <= KKT_TOL:
+        if kkt_certified(data, U, sol.duals, Hu, KKT_TOL):
             return U, "optimal", None, data
         pol = polish(data, U)
         if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
@@ -113,12 +117,15 @@ class ControlLoop:
                 return alt.u, "optimal", "resolved:daqp", data
         return U, "fallback:kkt", None, data
 
-    def solve(self, belief: Belief, step: int) -> ControlResult:
-        """Solve and apply the rules of the module docstring."""
+    def solve(self, belief: Belief, step: int, *, silence: bool = True) -> ControlResult:
+        """Solve and apply the rules of the module docstring. Overflow shows up as a status,
+        never a warning: ``silence=False`` when the caller already runs under
+        ``np.errstate(all="ignore")``."""
         xd = self.desired.window(step)
-        m, W = belief.mean, belief.cov
-        with np.errstate(all="ignore"):  # overflow shows up as a status, never a warning
-            return self._solve(m, W, xd)
+        if not silence:
+            return self._solve(belief.mean, belief.cov, xd)
+        with np.errstate(all="ignore"):
+            return self._solve(belief.mean, belief.cov, xd)
 
     def _solve(self, m, W, xd) -> ControlResult:
         try:
@@ -129,7 +136,8 @@ class ControlLoop:
             msg = f"numerical_error ({type(exc).__name__})"
             sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
         status, U, note, data = sol.status, sol.u, None, None
-        finite = bool(np.all(np.isfinite(U)))
+        # a finite sum means every entry is finite; only otherwise test them one by one
+        finite = math.isfinite(U.sum()) or bool(np.isfinite(U).all())
         if status == "optimal" and finite:
             U, status, note, data = self._certify(sol, m, W, xd)
         elif status == "optimal_inaccurate" and finite:

@@ -138,19 +138,23 @@ class RiskAmbiguityLoop(ControlLoop):
         g = ambiguity_grad(self.sensing, mu)
         return xd - np.einsum("tij,tj->ti", self._Qsi, g)
 
-    def solve(self, belief: Belief, step: int) -> ControlResult:
+    def solve(self, belief: Belief, step: int, *, silence: bool = True) -> ControlResult:
+        """As :meth:`ControlLoop.solve`, on the shifted desired states (module docstring);
+        the objective reported is ``G`` at the plan."""
+        if not silence:
+            return self._solve_ra(belief, step)
+        with np.errstate(all="ignore"):
+            return self._solve_ra(belief, step)
+
+    def _solve_ra(self, belief: Belief, step: int) -> ControlResult:
         xd = self.desired.window(step)
         m, W = belief.mean, belief.cov
-        with np.errstate(all="ignore"):
-            try:
-                xs = self.shifted_desired(m, W, xd)
-            except (ValueError, np.linalg.LinAlgError, ArithmeticError):
-                xs = xd
-            res = self._solve(m, W, xs)
-            if np.all(np.isfinite(res.U)):
-                obj = self.objective_at(m, W, xd, res.U)
-            else:
-                obj = float("nan")
+        try:
+            xs = self.shifted_desired(m, W, xd)
+        except (ValueError, np.linalg.LinAlgError, ArithmeticError):
+            xs = xd
+        res = self._solve(m, W, xs)
+        obj = self.objective_at(m, W, xd, res.U) if np.all(np.isfinite(res.U)) else float("nan")
         return dataclasses.replace(res, objective=obj)
 
 
