@@ -34,11 +34,27 @@ COMPARE_PLANNERS = ["efe-n10", "ce-n10", "efe-n10-limited", "ce-n10-limited"]
 
 
 def shipped_planner_names() -> list[str]:
+    """The shipped single-UAV planners (fleet planners, which plan for a fleet, are left
+    out: ``scc-opt bench --fleet`` measures them)."""
     names: list[str] = []
     for d in config_dirs("planners"):
         if d.is_dir():
-            names += [f.stem for f in sorted(d.glob("*.toml")) if f.stem not in names]
+            names += [
+                f.stem
+                for f in sorted(d.glob("*.toml"))
+                if f.stem not in names and not _is_fleet_file(f)
+            ]
     return names
+
+
+def _is_fleet_file(path: Path) -> bool:
+    from .planning.fleet import is_fleet_type
+    from .tomlio import read_toml
+
+    try:
+        return is_fleet_type(str(read_toml(path).get("type", "")))
+    except ConfigError:
+        return False
 
 
 class _Recorder(Planner):

@@ -1,6 +1,6 @@
 """Planners: the protocol, the closed forms, the convex programs and their configs."""
 
-from . import closed_form, efe, onehot  # noqa: F401  (registers the planner types)
+from . import closed_form, efe, fleet, onehot  # noqa: F401  (registers the planner types)
 from .base import Plan, Planner, PlannerOptions, planner_types
 from .config import PlannerSpec, load_planner, load_planner_spec
 

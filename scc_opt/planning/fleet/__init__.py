@@ -1,0 +1,32 @@
+"""Fleet planning: several UAVs sharing one base station's subcarriers (design.md, "Fleet").
+
+* :mod:`.objective` -- one UAV's coupled sensing objective with skipped slots;
+* :mod:`.program` -- the flat program over every UAV's schedule, one budget row per slot
+  (Lagrangian relaxation, rounding, branch and bound);
+* :mod:`.allocation` -- the equal and the paper's (proportionally repaired) splits;
+* :mod:`.planners` -- the planner types ``fleet-equal``, ``fleet-paper``, ``fleet-coupled``.
+"""
+
+from .planners import (
+    FLEET_TYPES,
+    FleetCoupled,
+    FleetEqual,
+    FleetPaper,
+    FleetPlan,
+    FleetPlanner,
+    is_fleet_type,
+)
+from .program import FleetSensing, FleetSensingResult, slot_coupling
+
+__all__ = [
+    "FLEET_TYPES",
+    "FleetCoupled",
+    "FleetEqual",
+    "FleetPaper",
+    "FleetPlan",
+    "FleetPlanner",
+    "FleetSensing",
+    "FleetSensingResult",
+    "is_fleet_type",
+    "slot_coupling",
+]

@@ -1,0 +1,306 @@
+r"""Fleet planners: every UAV's control planner plus one allocation of the slot budget.
+
+design.md, section "Fleet". A fleet planner is built once for a
+:class:`~scc_opt.fleet.Fleet`: it builds the control planner named by its ``control``
+option (any planner file, e.g. ``efe-n10``) once per UAV, and every slot
+
+1. plans each UAV's input from its own belief (the control planner's own ``k`` is not
+   used),
+2. decides the allocation ``k_{t+1} = (k_{1,t+1}, .., k_{M,t+1})`` with
+   ``sum_i k_{i,t+1} <= slot_budget`` (and ``k_i >= 1`` unless ``allow_skip``).
+
+Types: ``fleet-equal`` (:func:`~.allocation.equal_split`), ``fleet-paper``
+(:func:`~.allocation.paper_split` of the UAVs' ``k*``), ``fleet-coupled`` (the flat
+program of :mod:`.program`, ``integer = "round"`` or ``"exact"``).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...errors import ConfigError, PlanningError
+from ...model import NU
+from ...validation import as_choice, as_int, as_positive, as_str
+from ..base import OPTIMAL_STATUSES, PlannerOptions, register
+from .allocation import equal_split, paper_split
+from .program import FLEET_INTEGER_MODES, FleetSensing
+
+__all__ = [
+    "FleetPlan",
+    "FleetPlanner",
+    "FleetEqual",
+    "FleetPaper",
+    "FleetCoupled",
+    "FLEET_TYPES",
+    "is_fleet_type",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class FleetPlan:
+    """One slot's fleet plan.
+
+    Attributes
+    ----------
+    u : ndarray, shape (M, 2)
+        Inputs to apply now.
+    k : ndarray, shape (M,)
+        Subcarriers of the next slot's measurements (0 = not measured), ``sum <= budget``.
+    k_schedule : ndarray, shape (M, N)
+        Planned allocations of the next ``N`` slots (``k_schedule[:, 0] == k``).
+    status : str
+        ``"optimal"``, a UAV's non-optimal control status, or ``"sensing:<status>"``.
+    plans : tuple of Plan
+        The UAVs' control plans, (M,).
+    objective, bound, gap : float
+        The allocation program's value, certified bound and gap (NaN for the rules).
+    nodes : int
+    solve_time_s : float
+        Solver time of the control plans and the allocation program.
+    """
+
+    u: np.ndarray
+    k: np.ndarray
+    k_schedule: np.ndarray
+    status: str
+    plans: tuple
+    objective: float = math.nan
+    bound: float = math.nan
+    gap: float = math.nan
+    nodes: int = 0
+    solve_time_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FleetOptions(PlannerOptions):
+    """``control``: the control planner of every UAV (a planner name or file)."""
+
+    control: str = "efe-n10"
+
+    def __post_init__(self):
+        as_str("control", self.control, max_len=4095)
+        from ..config import load_planner_spec
+
+        spec = load_planner_spec(self.control)
+        if is_fleet_type(spec.type):
+            raise ConfigError("expected a single-UAV control planner", field="control")
+
+
+class FleetPlanner:
+    """Base class of the fleet planners (module docstring); subclasses implement
+    :meth:`allocate`."""
+
+    type_name = ""
+    Options = FleetOptions
+
+    def __init__(self, fleet, options=None, name=None):
+        from ...fleet import Fleet
+
+        if not isinstance(fleet, Fleet):
+            raise ConfigError(
+                "a fleet planner plans for a fleet: use it in an experiment with a [fleet]"
+                " table (or fleet = <file>)",
+                field="type",
+            )
+        self.fleet = fleet
+        self.options = options if options is not None else self.Options()
+        self.name = name or self.type_name
+        from ..config import load_planner_spec
+
+        spec = load_planner_spec(self.options.control)
+        self.controls = [spec.build(sc) for sc in fleet.uavs]
+        self.horizon = max(p.horizon for p in self.controls)
+
+    def reset(self, rngs=None) -> None:
+        """Start a run; ``rngs`` are the UAVs' planner streams, (M,)."""
+        for i, p in enumerate(self.controls):
+            p.reset(None if rngs is None else rngs[i])
+
+    def allocate(self, beliefs, plans, step) -> tuple[np.ndarray, dict]:  # pragma: no cover
+        """``(k_schedule (M, N), diagnostics)``."""
+        raise NotImplementedError
+
+    def plan(self, beliefs, step: int) -> FleetPlan:
+        """Plan slot ``step`` from the UAVs' posteriors ``beliefs`` (M,)."""
+        fl = self.fleet
+        if len(beliefs) != fl.M:
+            raise ConfigError(f"expected {fl.M} beliefs, got {len(beliefs)}", "beliefs")
+        plans = tuple(p.plan(b, step) for p, b in zip(self.controls, beliefs, strict=True))
+        ksched, diag = self.allocate(beliefs, plans, step)
+        ksched = np.asarray(ksched, dtype=int)
+        k = ksched[:, 0]
+        if k.min() < fl.k_min or k.max() > fl.K or k.sum() > fl.slot_budget:
+            raise PlanningError(
+                f"planner {self.name!r} at step {step}: allocation {k.tolist()} outside"
+                f" {fl.k_min}..{fl.K} or over the slot budget {fl.slot_budget}"
+            )
+        status = "optimal"
+        for p in plans:
+            if p.status not in OPTIMAL_STATUSES:
+                status = p.status
+                break
+        sens = diag.get("status", "optimal")
+        if status == "optimal" and sens != "optimal":
+            status = f"sensing:{sens}"
+        u = np.stack([p.u for p in plans]).reshape(fl.M, NU)
+        return FleetPlan(
+            u=u,
+            k=k,
+            k_schedule=ksched,
+            status=status,
+            plans=plans,
+            objective=diag.get("objective", math.nan),
+            bound=diag.get("bound", math.nan),
+            gap=diag.get("gap", math.nan),
+            nodes=diag.get("nodes", 0),
+            solve_time_s=sum(p.solve_time_s for p in plans) + diag.get("solve_time_s", 0.0),
+            info=diag,
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, options={self.options!r})"
+
+
+@register
+class FleetEqual(FleetPlanner):
+    """The slot budget split equally (:func:`~.allocation.equal_split`)."""
+
+    type_name = "fleet-equal"
+
+    def allocate(self, beliefs, plans, step):
+        fl, N = self.fleet, self.horizon
+        cols = [equal_split(fl.M, fl.slot_budget, fl.K, step + 1 + tau) for tau in range(N)]
+        return np.stack(cols, axis=1), {}
+
+
+@register
+class FleetPaper(FleetPlanner):
+    """The paper's ``k*`` per UAV, repaired to the budget (:func:`~.allocation.paper_split`)."""
+
+    type_name = "fleet-paper"
+
+    def __init__(self, fleet, options=None, name=None):
+        super().__init__(fleet, options, name)
+        self.k_star = np.array([sc.k_star(1, sc.sensing.K) for sc in self.fleet.uavs])
+        k = paper_split(self.k_star, self.fleet.slot_budget, self.fleet.allow_skip)
+        self._sched = np.repeat(k[:, None], self.horizon, axis=1)
+
+    def allocate(self, beliefs, plans, step):
+        return self._sched.copy(), {}
+
+
+@dataclass(frozen=True)
+class FleetCoupledOptions(FleetOptions):
+    """``fleet-coupled`` options: ``control``; ``integer`` (``"round"`` | ``"exact"``),
+    ``horizon`` (N of the allocation program; default the control planner's),
+    ``node_limit``, ``time_limit_s``, ``sensing_tol`` (of ``exact``)."""
+
+    integer: str = "round"
+    horizon: int | None = None
+    node_limit: int = 2000
+    time_limit_s: float = 10.0
+    sensing_tol: float = 1e-7
+
+    def __post_init__(self):
+        FleetOptions.__post_init__(self)
+        s = object.__setattr__
+        s(self, "integer", as_choice("integer", self.integer, FLEET_INTEGER_MODES))
+        if self.horizon is not None:
+            s(self, "horizon", as_int("horizon", self.horizon, minimum=1, maximum=500))
+        s(self, "node_limit", as_int("node_limit", self.node_limit, minimum=1, maximum=10**7))
+        tl = as_positive("time_limit_s", self.time_limit_s)
+        if tl > 3600:
+            raise ConfigError(f"expected at most 3600 s, got {tl:g}", "time_limit_s")
+        s(self, "time_limit_s", tl)
+        s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
+
+
+def _position_dependent(sensing) -> bool:
+    """Whether ``sensing.R`` takes a state (a position-dependent channel)."""
+    try:
+        return len(inspect.signature(sensing.R).parameters) >= 2
+    except (TypeError, ValueError):
+        return False
+
+
+@register
+class FleetCoupled(FleetPlanner):
+    """One program over every UAV's schedule with a budget row per slot (:mod:`.program`).
+
+    With a position-dependent channel (``SensingModel.R(k, x)``) the information
+    coefficient of UAV ``i`` at planned slot ``tau`` is ``a_{i,tau} = 1 / R(1,
+    mu_{i,tau})_{kk}`` along its planned mean ``mu_{i,1..N}``.
+    """
+
+    type_name = "fleet-coupled"
+    Options = FleetCoupledOptions
+
+    def __init__(self, fleet, options=None, name=None):
+        super().__init__(fleet, options, name)
+        o = self.options
+        N = o.horizon or self.horizon
+        self.horizon = N
+        tq = [
+            np.array(getattr(p, "terminal_Q", sc.goal.Q_goal))
+            for p, sc in zip(self.controls, fleet.uavs, strict=True)
+        ]
+        self.program = FleetSensing(
+            fleet.uavs,
+            N,
+            fleet.slot_budget,
+            allow_skip=fleet.allow_skip,
+            terminal_Qs=tq,
+            integer=o.integer,
+            node_limit=o.node_limit,
+            time_limit_s=o.time_limit_s,
+            tol=o.sensing_tol,
+        )
+        self._varying = [_position_dependent(sc.sensing) for sc in fleet.uavs]
+
+    def reset(self, rngs=None):
+        super().reset(rngs)
+        self.program.reset()
+
+    def _info_coeffs(self, plans):
+        if not any(self._varying):
+            return None
+        out = []
+        for sc, p, var in zip(self.fleet.uavs, plans, self._varying, strict=True):
+            if not var:
+                out.append(sc.sensing.info_coeff)
+                continue
+            mu = np.asarray(p.info.get("planned_mean"))
+            ms = sc.sensing.measurement_structure()
+            a = [
+                1.0 / float(sc.sensing.R(1, mu[min(t, len(mu) - 1)])[ms.k_row, ms.k_row])
+                for t in range(self.horizon)
+            ]
+            out.append(np.array(a))
+        return out
+
+    def allocate(self, beliefs, plans, step):
+        self.program.set_info_coeffs(self._info_coeffs(plans))
+        with np.errstate(all="ignore"):
+            res = self.program.solve([b.cov for b in beliefs])
+        return res.k, {
+            "status": res.status,
+            "objective": res.objective,
+            "bound": res.bound,
+            "gap": res.gap,
+            "nodes": res.nodes,
+            "solve_time_s": res.solve_time_s,
+            "per_uav_objective": res.per_uav,
+        }
+
+
+FLEET_TYPES = (FleetEqual.type_name, FleetPaper.type_name, FleetCoupled.type_name)
+
+
+def is_fleet_type(type_name: str) -> bool:
+    """Whether a planner type is a fleet planner."""
+    return type_name in FLEET_TYPES

@@ -1,0 +1,490 @@
+r"""The fleet's coupled sensing program: every UAV's schedule as one flat integer vector.
+
+design.md, section "Fleet". With ``M`` UAVs, horizon ``N``, the flat vector
+``k = (k_{1,1..N}, .., k_{M,1..N})`` (index ``i N + tau``) and ``s = k^2``:
+
+.. math::
+
+    \min_k \sum_{i=1}^M f_i(s_i) \quad\text{s.t.}\quad
+    \sum_i k_{i,\tau} \le b \ (\tau = 1..N), \qquad
+    k_{i,\tau} \in \{1..K\} \ (\text{or } \{0..K\} \text{ with allow\_skip}),
+
+``f_i`` the coupled sensing objective of UAV ``i`` (its own ``A, Q``, LQG weights
+``Gamma_{i,tau}``, covariance ``W_i`` and ``a_{i,tau}``; ``k = 0`` a skip,
+:mod:`.objective`). The budget rows are :class:`~scc_opt.planning.sensing.coupling.
+Coupling` rows, one per slot, and the generic
+:func:`~scc_opt.planning.sensing.branch_bound.branch_and_bound` searches the flat vector.
+
+Relaxation of a node ``k in [k_l, k_h]`` (Lagrangian decomposition). On a coordinate
+with ``k_l = 0`` (a skip still possible) the box is ``[1, k_h]``, ``J`` is lowered by the
+constant ``c = max(0, max_{[1, k_h]} J)`` (so it is below both ``J`` and the skip's 0)
+and its budget use by ``k_l``; the trace part is a lower bound of the skip's by
+monotonicity. Each budget row enters by its secant in ``s``
+(:func:`~scc_opt.planning.sensing.newton.budget_secant`, per slot):
+``sum_i c_{i,tau} s_{i,tau} <= r_tau``. For multipliers ``mu >= 0`` (N,)
+
+.. math::
+
+    q(\mu) = \sum_i \underline{\min}_{s_i \in X_i} \big[f_i(s_i) + (\mu \circ c_i)^\top s_i
+    \big] - \mu^\top r
+
+is a certified lower bound for *any* ``mu >= 0`` when each inner minimum is replaced by
+its convexity certificate (:func:`~scc_opt.planning.sensing.certificate.
+linear_lower_bound`): the inner problems are the UAVs' box relaxations, solved by the
+projected Newton iteration with the linear term ``mu o c_i``. ``mu`` is improved by
+Newton steps on the dual (dual Hessian ``-sum_i C_i H_i^{-1} C_i`` on the free
+coordinates) with backtracking on ``q``; the best certified ``q`` is the node's bound.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import ConfigError
+from ...model import NX
+from ...validation import as_choice, as_int, as_positive
+from ..riccati import finite_horizon_weights
+from ..sensing.branch_bound import branch_and_bound
+from ..sensing.coupling import Coupling
+from .objective import SkipObjective, SkipView
+
+__all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
+
+FLEET_INTEGER_MODES = ("round", "exact")
+
+
+def slot_coupling(M: int, N: int, budget: float) -> Coupling:
+    """``N`` rows over the flat ``M N`` vector: row ``tau`` sums ``k_{i,tau}`` over ``i``."""
+    rows = np.zeros((N, M * N))
+    for tau in range(N):
+        rows[tau, tau::N] = 1.0
+    return Coupling(rows, np.full(N, float(budget)))
+
+
+@dataclass(frozen=True, eq=False)
+class FleetSensingResult:
+    """Result of :meth:`FleetSensing.solve`.
+
+    Attributes
+    ----------
+    k : ndarray, shape (M, N)
+        Schedules, int; ``k[:, 0]`` is the next slot's allocation.
+    objective : float
+        ``sum_i f_i`` at ``k``.
+    per_uav : ndarray, shape (M,)
+        ``f_i`` at ``k_i``.
+    bound : float
+        Certified lower bound of the program.
+    gap : float
+        ``objective - bound``.
+    status : str
+        ``"optimal"``, ``"node_limit"`` or ``"time_limit"``.
+    nodes : int
+        Relaxations and leaves evaluated (root included).
+    solve_time_s : float
+        Time inside the relaxations.
+    """
+
+    k: np.ndarray
+    objective: float
+    per_uav: np.ndarray
+    bound: float
+    gap: float
+    status: str
+    nodes: int
+    solve_time_s: float
+
+
+class FleetSensing:
+    """The fleet program of the module docstring.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The UAVs' scenarios, (M,).
+    horizon : int
+        ``N``.
+    budget : int
+        Subcarriers per slot ``b``.
+    allow_skip : bool
+        ``k = 0`` allowed.
+    terminal_Qs : sequence of ndarray (4, 4), optional
+        The UAVs' terminal weights (default their ``Q_goal``).
+    integer : {"round", "exact"}
+    node_limit : int
+    time_limit_s : float
+    tol : float
+        Optimality tolerance of the search, relative (and absolute below 1).
+    """
+
+    def __init__(
+        self,
+        scenarios,
+        horizon: int,
+        budget: int,
+        *,
+        allow_skip: bool = False,
+        terminal_Qs=None,
+        integer: str = "round",
+        node_limit: int = 2000,
+        time_limit_s: float = 10.0,
+        tol: float = 1e-7,
+    ):
+        self.scenarios = tuple(scenarios)
+        self.M = M = len(self.scenarios)
+        self.N = N = as_int("horizon", horizon, minimum=1)
+        self.K = K = self.scenarios[0].sensing.K
+        self.allow_skip = bool(allow_skip)
+        self.k_min = 0 if self.allow_skip else 1
+        self.budget = as_int("budget", budget, minimum=1)
+        if not self.allow_skip and self.budget < M:
+            raise ConfigError(f"infeasible budget: expected >= {M} UAVs", field="budget")
+        self.integer = as_choice("integer", integer, FLEET_INTEGER_MODES)
+        self.node_limit = as_int("node_limit", node_limit, minimum=1, maximum=10**7)
+        self.time_limit_s = as_positive("time_limit_s", time_limit_s)
+        self.tol = as_positive("tol", tol, allow_zero=True)
+        self.coupling = slot_coupling(M, N, self.budget)
+        self.objectives = []
+        for i, sc in enumerate(self.scenarios):
+            dyn, goal = sc.dynamics, sc.goal
+            Qf = goal.Q_goal if terminal_Qs is None else terminal_Qs[i]
+            w = finite_horizon_weights(
+                np.array(dyn.A),
+                np.array(dyn.B),
+                np.array(goal.Q_goal),
+                np.array(goal.R_goal),
+                np.array(Qf),
+                N,
+            )
+            self.objectives.append(SkipObjective(sc, w.gammas))
+        self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
+        self._kmax = np.full(M * N, float(K))
+        self._kmin = np.full(M * N, float(self.k_min))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm starts (the last slot prices and schedule) between runs."""
+        self._mu = np.zeros(self.N)
+        self._prev = None
+
+    # ------------------------------------------------------------------ evaluation
+    def set_info_coeffs(self, a) -> None:
+        """``a_{i,tau}``: (M,) or (M, N) positive, or None for every UAV's constant."""
+        for i, obj in enumerate(self.objectives):
+            ai = obj.scenario.sensing.info_coeff if a is None else a[i]
+            obj.set_info_coeff(ai)
+
+    def per_uav(self, Ws, ks) -> np.ndarray:
+        """``f_i(k_i)`` for schedules ``ks`` (M, N), (M,)."""
+        ks = np.asarray(ks).reshape(self.M, self.N)
+        return np.array(
+            [
+                float(o.f_int(W, k[None, :])[0])
+                for o, W, k in zip(self.objectives, Ws, ks, strict=True)
+            ]
+        )
+
+    def _evaluator(self, Ws):
+        """``evaluate(K) -> f`` over flat schedules (B, M N), recomputing only the UAVs whose
+        block differs from the last schedule evaluated alone (moves touch one or two)."""
+        M, N, objs = self.M, self.N, self.objectives
+        cache = {"base": None, "vals": None}
+
+        def per(i, Ki):
+            return objs[i].f_int(Ws[i], Ki)
+
+        def evaluate(Kf):
+            Kf = np.asarray(Kf)
+            B = Kf.shape[0]
+            base = cache["base"]
+            vals = np.empty((B, M))
+            for i in range(M):
+                Ki = Kf[:, i * N : (i + 1) * N]
+                if base is None:
+                    vals[:, i] = per(i, Ki)
+                    continue
+                diff = np.any(Ki != base[i * N : (i + 1) * N], axis=1)
+                vals[:, i] = cache["vals"][i]
+                if diff.any():
+                    vals[diff, i] = per(i, Ki[diff])
+            if B == 1:  # a schedule evaluated alone is the new base
+                cache["base"], cache["vals"] = Kf[0].copy(), vals[0].copy()
+            return vals.sum(axis=1)
+
+        return evaluate
+
+    # ------------------------------------------------------------------ relaxation
+    def _node_data(self, kl, kh):
+        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed and skip-possible masks, the
+        secant coefficients and each slot's right-hand side, and the J shift."""
+        skip_fixed = kh == 0
+        skip_open = (kl == 0) & (kh > 0)
+        klo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
+        khi = np.where(skip_fixed, 1.0, kh)
+        lo, hi = klo**2, khi**2
+        c = np.where(skip_fixed, 0.0, 1.0 / (klo + khi))
+        use0 = np.where(skip_fixed | skip_open, 0.0, klo)  # least budget use
+        const = use0 - c * lo  # budget use >= const + c s on the node
+        r = self.budget - const.reshape(self.M, self.N).sum(axis=0)
+        shift = np.zeros(self.M * self.N)
+        if skip_open.any():
+            for i, obj in enumerate(self.objectives):
+                sl = slice(i * self.N, (i + 1) * self.N)
+                jl = obj.scenario.sensing_cost_s(lo[sl], obj.a)
+                jh = obj.scenario.sensing_cost_s(hi[sl], obj.a)
+                shift[sl] = np.where(skip_open[sl], np.maximum(0.0, np.maximum(jl, jh)), 0.0)
+        return lo, hi, skip_fixed, c, r, float(shift.sum())
+
+    def _chords(self, obj, kl, kh):
+        """Chords of ``J`` on one-step intervals that do not contain the skip."""
+        kk = np.maximum(kl, 1.0)
+        mask = ((kh - kl) == 1) & (kl >= 1)
+        if not mask.any():
+            return None
+        from ..sensing.information import Chords
+
+        lo, hi = kk**2, np.maximum(kh, 1.0) ** 2
+        jl = obj.scenario.sensing_cost_s(lo, obj.a)
+        jh = obj.scenario.sensing_cost_s(hi, obj.a)
+        slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
+        return Chords(mask, slope, jl - slope * lo)
+
+    def relax(self, Ws, kl, kh, s0=None, mu0=None):
+        """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
+        seconds)``; ``s`` (M N,) with 0 on skipped coordinates (module docstring)."""
+        t0 = time.perf_counter()
+        M, N = self.M, self.N
+        n = M * N
+        lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
+        if np.any(r < -1e-9 * max(1.0, self.budget)):
+            return np.where(skip_fixed, 0.0, lo), math.inf, "infeasible", 0.0
+        r = np.maximum(r, 0.0)
+        views, seps, sl = [], [], []
+        for i, obj in enumerate(self.objectives):
+            a = slice(i * N, (i + 1) * N)
+            sl.append(a)
+            views.append(SkipView(obj, skip_fixed[a]))
+            seps.append(self._chords(obj, kl[a], kh[a]))
+        # the slot rows over the flat vector: sum_i c_{i,tau} s_{i,tau} <= r_tau
+        Crow = self.coupling.rows * c[None, :]
+        if s0 is None:
+            s0 = np.concatenate([np.full(N, o.beta / o.alpha) for o in self.objectives])
+        s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
+        over = Crow @ (s - lo)
+        room = r - Crow @ lo
+        if np.any(over > room):  # pull toward lo until every slot row holds
+            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
+            s = lo + max(0.0, theta) * (s - lo)
+        fixed = hi <= lo
+        nonfixed = [np.flatnonzero(~fixed[a]) for a in sl]
+
+        def evaluate(svec, hess):
+            fs, g = 0.0, np.empty(n)
+            H = np.zeros((n, n)) if hess else None
+            for i in range(M):
+                a = sl[i]
+                if hess:
+                    fi, gi, Hi = views[i].fgh(Ws[i], svec[a], nonfixed[i], seps[i])
+                    idx = nonfixed[i] + i * N
+                    H[np.ix_(idx, idx)] = Hi
+                else:
+                    fi = float(views[i].forward(Ws[i], svec[a][None, :], sep=seps[i])[0][0])
+                    gi = None
+                fs += fi
+                if hess:
+                    g[a] = gi
+            return fs, g, H
+
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        best_lb = -math.inf
+        A = np.vstack([np.eye(n), Crow])
+        bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
+        status = "optimal"
+        for _ in range(60):
+            f, g, H = evaluate(s, True)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu)
+            best_lb = max(best_lb, lb)
+            if f - best_lb <= self._rtol * (1.0 + abs(f)):
+                break
+            Hq = H.copy()
+            Hq[fixed, fixed] = 1.0
+            Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
+            bu = np.concatenate([hi - s, r - Crow @ s])
+            bl[:n] = lo - s
+            bu[:n][fixed] = 0.0
+            bl[:n][fixed] = 0.0
+            d, lam, ok = self._qp(Hq, g, A, bu, bl)
+            if not ok:
+                status = "qp_failed"
+                break
+            mu_qp = np.maximum(lam[n:], 0.0)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu_qp)
+            if lb > best_lb:
+                best_lb, mu = lb, mu_qp
+            pred = float(g @ d)
+            if pred > -1e-15 * (1.0 + abs(f)):
+                break
+            t = 1.0
+            for _ls in range(30):
+                st = np.clip(s + t * d, lo, hi)
+                ft = evaluate(st, False)[0]
+                if ft <= f + 1e-4 * t * pred:
+                    break
+                t *= 0.5
+            else:
+                break
+            s = st
+        self._mu = mu
+        out_s = np.where(skip_fixed, 0.0, s)
+        return out_s, best_lb - shift, status, time.perf_counter() - t0
+
+    @staticmethod
+    def _lagrangian_bound(f, g, s, lo, hi, Crow, r, mu) -> float:
+        r"""Certified lower bound with slot prices ``mu >= 0`` (N,):
+        :math:`f(\hat s) + \min_{x \in [lo, hi]} (g + C^\top\mu)^\top (x - \hat s)
+        - \mu^\top (r - C \hat s)`, which is at most
+        :math:`f(\hat s) + \min_{x \in X} g^\top (x - \hat s)` (weak duality), itself at most
+        ``min_X f`` by convexity; it separates over coordinates (so over UAVs)."""
+        gl = g + Crow.T @ mu
+        x = np.where(gl > 0, lo, hi)
+        return float(f + gl @ (x - s) - mu @ (r - Crow @ s))
+
+    def _qp(self, H, g, A, bu, bl):
+        """``min 1/2 d'Hd + g'd`` s.t. ``bl <= A d <= bu`` by DAQP -> ``(d, lam, ok)``."""
+        import daqp
+
+        sense = np.zeros(A.shape[0], dtype=np.int32)
+        x, _, flag, info = daqp.solve(H, g, A, bu, bl, sense, primal_tol=1e-12)
+        x = np.asarray(x, dtype=float)
+        ok = int(flag) in (1, 2) and np.all(np.isfinite(x))
+        return x, np.asarray(info["lam"], dtype=float), ok
+
+    # ------------------------------------------------------------------ integer search
+    def _round(self, evaluate, s, kl, kh):
+        """Round ``sqrt(s)`` into the node; a slot over budget is first scaled down
+        proportionally (floor, then the largest remainders, within the node), then repaired
+        by lowering the coordinate of that slot whose decrement costs least. None if the
+        node has no integer point within the budget."""
+        M, N, b = self.M, self.N, self.budget
+        kr = np.clip(np.sqrt(np.maximum(s, 0.0)), kl, kh)
+        k = np.clip(np.rint(kr), kl, kh).astype(int)
+        K2, L2, H2 = k.reshape(M, N), kl.reshape(M, N), kh.reshape(M, N)
+        R2 = kr.reshape(M, N)
+        for tau in np.flatnonzero(K2.sum(axis=0) > b):
+            lo_t = L2[:, tau]
+            if lo_t.sum() > b:
+                return None
+            x = lo_t + (R2[:, tau] - lo_t) * (b - lo_t.sum()) / max(
+                1e-300, float((R2[:, tau] - lo_t).sum())
+            )
+            kt = np.clip(np.floor(x), lo_t, H2[:, tau]).astype(int)
+            left = b - int(kt.sum())
+            for i in np.argsort(-(x - np.floor(x)), kind="stable"):
+                if left <= 0:
+                    break
+                if kt[i] < H2[i, tau]:
+                    kt[i] += 1
+                    left -= 1
+            K2[:, tau] = kt
+        k = K2.reshape(-1)
+        while True:
+            bad = self.coupling.violated(k)
+            if bad.size == 0:
+                return k
+            idx = np.flatnonzero((k > kl) & np.any(self.coupling.rows[bad] > 0, axis=0))
+            if idx.size == 0:
+                return None
+            cand = np.repeat(k[None, :], idx.size, axis=0)
+            cand[np.arange(idx.size), idx] -= 1
+            k = cand[int(np.argmin(evaluate(cand)))]
+
+    def _local_search(self, evaluate, k, fk, max_rounds=200):
+        """Best improvement over ``+-1`` moves and same-slot transfers ``(i, tau) -> (j,
+        tau)`` (the only pair moves a per-slot budget makes useful)."""
+        M, N = self.M, self.N
+        n = M * N
+        eye = np.eye(n, dtype=int)
+        moves = [eye, -eye]
+        if M > 1:
+            pi, pj = np.where(~np.eye(M, dtype=bool))
+            for tau in range(N):
+                moves.append(eye[pi * N + tau] - eye[pj * N + tau])
+        moves = np.vstack(moves)
+        for _ in range(max_rounds):
+            cand = k[None, :] + moves
+            ok = (cand >= self._kmin).all(1) & (cand <= self._kmax).all(1)
+            ok &= self.coupling.feasible(cand)
+            cand = cand[ok]
+            if cand.shape[0] == 0:
+                break
+            fc = evaluate(cand)
+            j = int(np.argmin(fc))
+            if fc[j] >= fk - 1e-14 * max(1.0, abs(fk)):
+                break
+            k, fk = cand[j], float(fc[j])
+            evaluate(k[None, :])  # the new base of the evaluator's cache
+        return k, fk
+
+    def solve(self, Ws) -> FleetSensingResult:
+        """Plan every UAV's ``k_{t+1..t+N}`` from the covariances ``Ws`` (M, 4, 4)."""
+        t_start = time.perf_counter()
+        Ws = [np.asarray(W, dtype=float).reshape(NX, NX) for W in Ws]
+        if len(Ws) != self.M:
+            raise ConfigError(f"expected {self.M} covariances, got {len(Ws)}", field="W")
+        kl0, kh0 = self._kmin.copy(), self._kmax.copy()
+        s_root, root_lb, _, solve_time = self.relax(Ws, kl0, kh0, mu0=self._mu)
+        evaluate = self._evaluator(Ws)
+        # incumbents: the rounded relaxation, and the last plan shifted by one slot
+        starts = [self._round(evaluate, s_root, kl0, kh0)]
+        if self._prev is not None:
+            prev = np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).reshape(-1)
+            starts.append(self._round(evaluate, prev.astype(float) ** 2, kl0, kh0))
+        starts = [k for k in starts if k is not None]
+        vals = [float(evaluate(k[None, :])[0]) for k in starts]
+        j = int(np.argmin(vals))
+        k, fk = starts[j], vals[j]
+        evaluate(k[None, :])
+        k, fk = self._local_search(evaluate, k, fk)
+        status, nodes, bound = "optimal", 1, min(root_lb, fk)
+        if self.integer == "exact":
+            bb = branch_and_bound(
+                kl0,
+                kh0,
+                (s_root, root_lb),
+                (k, fk),
+                lambda kl, kh, s: self.relax(Ws, kl, kh, s0=np.where(s > 0, s, 1.0), mu0=self._mu),
+                evaluate,
+                lambda s, kl, kh: self._round(evaluate, s, kl, kh),
+                self.coupling,
+                tol=self.tol,
+                node_limit=self.node_limit,
+                time_limit_s=self.time_limit_s,
+                t_start=t_start,
+                three_way=True,
+                solve_time=solve_time,
+            )
+            k, fk, bound, status, nodes, solve_time = (
+                bb.k,
+                bb.objective,
+                bb.bound,
+                bb.status,
+                bb.nodes,
+                bb.solve_time_s,
+            )
+        k = np.asarray(k, dtype=int).reshape(self.M, self.N)
+        self._prev = k.copy()
+        per = self.per_uav(Ws, k)
+        return FleetSensingResult(
+            k=k,
+            objective=float(fk),
+            per_uav=per,
+            bound=float(bound),
+            gap=float(fk - bound),
+            status=status,
+            nodes=int(nodes),
+            solve_time_s=solve_time,
+        )

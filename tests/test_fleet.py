@@ -1,0 +1,236 @@
+"""Fleets: the loader, the one-UAV equivalence, the exact allocation against brute force,
+certified bounds and the slot budget at every step (design.md, "Fleet")."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+import scc_opt as so
+from scc_opt.errors import ConfigError
+from scc_opt.fleet import Fleet, fleet_from_dict, load_fleet
+from scc_opt.fleet_simulation import fleet_noise_streams, simulate_fleet
+from scc_opt.planning.fleet.allocation import equal_split, paper_split
+from scc_opt.planning.fleet.program import FleetSensing
+from scc_opt.planning.riccati import finite_horizon_weights
+from scc_opt.simulation import noise_streams
+
+from .conftest import random_spd
+
+
+def _fleet(uavs, **top):
+    return fleet_from_dict({"base": "paper", **top, "uav": uavs}, "test")
+
+
+# -- loader -------------------------------------------------------------------------------
+
+
+def test_fleet_file_per_uav_overrides():
+    fl = load_fleet("fleet-4")
+    assert fl.M == 4 and fl.slot_budget == 64 and not fl.allow_skip
+    nominal, windy, priority, far = fl.uavs
+    np.testing.assert_array_equal(windy.dynamics.Q, 4 * nominal.dynamics.Q)
+    np.testing.assert_array_equal(priority.goal.Q_goal, 10 * nominal.goal.Q_goal)
+    assert far.trajectory.rho_offset == 200.0 and far.x0[0] == 200.0
+    # shared keys reach every UAV; a default budget follows K
+    fl2 = load_fleet("fleet-4", alpha=1e-2, uavs=2)
+    assert fl2.M == 2 and all(u.goal.alpha == 1e-2 for u in fl2.uavs)
+    assert _fleet([{}], K=32).slot_budget == 32
+    assert _fleet([{}], K=32).replace(K=16).slot_budget == 16
+
+
+@pytest.mark.parametrize(
+    "uavs, top, pattern",
+    [
+        ([{"name": "a"}, {"foo": 1}], {}, r"test: field 'uav\[1\].foo': unknown scenario key"),
+        ([{"K": 8}], {}, r"field 'uav\[0\].K': shared by the fleet"),
+        ([{"dt": 0.2}], {}, r"field 'uav\[0\].dt': shared by the fleet"),
+        ([{"Q": [1, 1, 1]}], {}, r"field 'uav\[0\].Q'"),
+        ([{}, {}, {}], {"slot_budget": 2}, r"field 'slot_budget': infeasible"),
+        ([{"name": "a"}, {"name": "a"}], {}, r"field 'uav\[1\].name': UAV names must be unique"),
+        ([], {}, r"field 'uav': expected one or more"),
+        ([{}], {"budget": 3}, r"field 'budget': unknown fleet key"),
+        ([{}], {"allow_skip": "yes"}, r"field 'allow_skip'"),
+    ],
+)
+def test_bad_fleets_name_file_and_field(uavs, top, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        _fleet(uavs, **top)
+
+
+def test_skip_allows_a_budget_below_the_fleet_size():
+    fl = _fleet([{}, {}, {}], slot_budget=2, allow_skip=True)
+    assert fl.k_min == 0 and fl.slot_budget == 2
+
+
+# -- random streams and the one-UAV fleet ------------------------------------------------------
+
+
+def test_uav_streams_are_independent_and_uav0_is_simulate():
+    a = fleet_noise_streams(7, 3)
+    b = noise_streams(7)
+    for g, h in zip(a[0], b, strict=True):
+        np.testing.assert_array_equal(g.standard_normal(5), h.standard_normal(5))
+    draws = [s[0].standard_normal(4) for s in fleet_noise_streams(7, 3)]
+    assert not np.allclose(draws[0], draws[1]) and not np.allclose(draws[1], draws[2])
+
+
+@pytest.mark.parametrize("control", ["efe-n10", "aif-one-step"])
+def test_one_uav_fleet_equals_simulate_bit_for_bit(control):
+    fl = _fleet([{"name": "solo"}])
+    fp = so.load_planner("fleet-paper", fl, control=control)
+    fr = simulate_fleet(fl, fp, seed=3, steps=25)
+    sc = fl.uavs[0]
+    run = so.simulate(sc, so.load_planner(control, sc), seed=3, steps=25)
+    for name in ("x", "means", "covs", "u", "y", "control_costs", "sensing_costs", "vfe"):
+        got = getattr(fr, name)[:, 0]
+        assert np.array_equal(got, getattr(run, name)), name
+    assert np.array_equal(fr.k[:, 0], run.k)
+    assert fr.total_cost == run.total_cost
+
+
+# -- allocation rules --------------------------------------------------------------------------
+
+
+def test_equal_split_rounds_robin():
+    ks = np.array([equal_split(3, 10, 64, t) for t in range(6)])
+    assert np.all(ks.sum(axis=1) == 10) and set(ks.ravel()) == {3, 4}
+    np.testing.assert_array_equal(ks.sum(axis=0), [20, 20, 20])  # the extra one rotates
+    np.testing.assert_array_equal(equal_split(4, 64, 64, 0), [16] * 4)
+
+
+def test_paper_split_by_hand():
+    np.testing.assert_array_equal(paper_split([10, 10, 10], 64, False), [10, 10, 10])
+    # x = (27.68, 27.68, 8.65): floors 27, 27, 8 and two leftovers to the largest remainders
+    np.testing.assert_array_equal(paper_split([32, 32, 10], 64, False), [28, 28, 8])
+    np.testing.assert_array_equal(paper_split([32] * 4, 64, False), [16] * 4)
+    k = paper_split([64, 1, 1, 1], 5, False)
+    assert k.sum() <= 5 and k.min() >= 1
+
+
+# -- the coupled program against brute force -----------------------------------------------
+
+
+def _reference_f(sc, W, ks, gammas):
+    """Independent evaluation: the Kalman covariance recursion with R(k) from the model,
+    no update where k = 0, J_s(k) from the model (0 where skipped)."""
+    d = sc.dynamics
+    A, C, Q = np.array(d.A), np.array(d.C), np.array(d.Q)
+    P, f = np.array(W, dtype=float), 0.0
+    for tau, k in enumerate(ks):
+        Mm = A @ P @ A.T + Q
+        if k == 0:
+            P = Mm
+        else:
+            R = sc.sensing.R(int(k))
+            S = C @ Mm @ C.T + R
+            P = Mm - Mm @ C.T @ np.linalg.solve(S, C @ Mm)
+            f += float(sc.sensing_cost(int(k)))
+        f += float(np.trace(gammas[tau] @ P))
+    return f
+
+
+def _brute_force(fleet, Ws, N):
+    M, K, b, lo = fleet.M, fleet.K, fleet.slot_budget, fleet.k_min
+    gam = []
+    for sc in fleet.uavs:
+        d, g = sc.dynamics, sc.goal
+        w = finite_horizon_weights(
+            np.array(d.A),
+            np.array(d.B),
+            np.array(g.Q_goal),
+            np.array(g.R_goal),
+            np.array(g.Q_goal),
+            N,
+        )
+        gam.append(w.gammas)
+    per = [
+        {ks: _reference_f(sc, W, ks, gm) for ks in itertools.product(range(lo, K + 1), repeat=N)}
+        for sc, W, gm in zip(fleet.uavs, Ws, gam, strict=True)
+    ]
+    best, arg = np.inf, None
+    for combo in itertools.product(*(list(p) for p in per)):
+        k = np.array(combo)
+        if np.any(k.sum(axis=0) > b):
+            continue
+        f = sum(per[i][combo[i]] for i in range(M))
+        if f < best:
+            best, arg = f, k
+    return best, arg
+
+
+SKIP_MODEL = {"snr": 1e-3, "sigma_theta_deg": 30.0, "alpha": 0.05}
+
+
+@pytest.mark.parametrize("allow_skip", [False, True])
+def test_exact_fleet_schedule_equals_brute_force(allow_skip):
+    rng = np.random.default_rng(11)
+    top = {"K": 6, "slot_budget": 4 if allow_skip else 7, "allow_skip": allow_skip}
+    if allow_skip:
+        top.update(SKIP_MODEL)
+    fl = _fleet([{"name": "a"}, {"name": "b", "Q_goal": [100.0, 10.0, 1.0, 1.0]}], **top)
+    skipped = 0
+    for _ in range(3):
+        Ws = [random_spd(rng, 4, scale=rng.uniform(1e-2, 1.0)) for _ in range(2)]
+        best, arg = _brute_force(fl, Ws, 2)
+        skipped += int(np.sum(arg == 0))
+        prog = FleetSensing(
+            fl.uavs,
+            2,
+            fl.slot_budget,
+            allow_skip=allow_skip,
+            integer="exact",
+            tol=1e-10,
+            node_limit=10**5,
+        )
+        res = prog.solve(Ws)
+        assert res.status == "optimal"
+        assert res.objective == pytest.approx(best, rel=1e-9, abs=1e-9)
+        np.testing.assert_array_equal(res.k, arg)
+        assert res.bound <= best + 1e-9 * max(1.0, abs(best))
+        assert res.gap <= 1e-8 * max(1.0, abs(best))
+        # the round mode: a feasible schedule, a bound below the optimum
+        rnd = FleetSensing(fl.uavs, 2, fl.slot_budget, allow_skip=allow_skip).solve(Ws)
+        assert rnd.objective >= best - 1e-9 * max(1.0, abs(best))
+        assert rnd.bound <= best + 1e-9 * max(1.0, abs(best))
+        assert np.all(rnd.k.sum(axis=0) <= fl.slot_budget) and rnd.k.min() >= fl.k_min
+    if allow_skip:
+        assert skipped > 0  # the instances do exercise the skip
+
+
+def test_bound_never_above_objective_on_closed_loop_beliefs():
+    rng = np.random.default_rng(5)
+    fl = load_fleet("fleet-4", K=16, slot_budget=20, uavs=3)
+    for integer in ("round", "exact"):
+        prog = FleetSensing(fl.uavs, 3, fl.slot_budget, integer=integer, time_limit_s=0.3)
+        for _ in range(4):
+            Ws = [random_spd(rng, 4, scale=rng.uniform(1e-3, 1.0)) for _ in range(fl.M)]
+            res = prog.solve(Ws)
+            assert res.bound <= res.objective + 1e-12 * max(1.0, abs(res.objective))
+            assert np.all(res.k.sum(axis=0) <= fl.slot_budget)
+            np.testing.assert_allclose(res.per_uav.sum(), res.objective, rtol=1e-12)
+
+
+# -- the closed loop ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("planner", ["fleet-equal", "fleet-paper", "fleet-coupled"])
+@pytest.mark.parametrize("top", [{"slot_budget": 64}, {"slot_budget": 3, "allow_skip": True}])
+def test_every_applied_allocation_respects_the_slot_budget(planner, top):
+    fl = load_fleet("fleet-4", **top)
+    p = so.load_planner(planner, fl, control="efe-one-step")
+    run = simulate_fleet(fl, p, seed=1, steps=12)
+    assert run.k.shape == (12, 4) and run.x.shape == (13, 4, 4) and run.covs.shape == (13, 4, 4, 4)
+    assert np.all(run.k.sum(axis=1) <= fl.slot_budget) and run.k.min() >= fl.k_min
+    skipped = run.k == 0
+    assert np.all(run.sensing_costs[skipped] == 0) and np.all(np.isnan(run.y[skipped]))
+    np.testing.assert_allclose(run.per_uav_total.sum(), run.total_cost, rtol=1e-12)
+    assert run.plan_times.shape == (12,)
+
+
+def test_a_fleet_planner_needs_a_fleet():
+    with pytest.raises(ConfigError, match="a fleet planner plans for a fleet"):
+        so.load_planner("fleet-equal", so.Scenario.paper())
+    with pytest.raises(ConfigError, match="field 'control'"):
+        so.load_planner("fleet-equal", load_fleet("fleet-4"), control="fleet-paper")
+    assert isinstance(load_fleet("fleet-4"), Fleet)
