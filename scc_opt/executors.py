@@ -121,6 +121,10 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         if any(b != spec.batch for b, _ in cache):
             cache.clear()
         planner = cache[key] = spec.planner.build(spec.scenario)
+    if hasattr(spec.scenario, "uav_names"):  # a fleet (design.md, "Fleet")
+        from .fleet_simulation import fleet_result
+
+        return fleet_result(spec, planner)
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
     out = {
         "row": spec.row,

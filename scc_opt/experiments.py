@@ -71,6 +71,7 @@ _KEYS = {
     "sweep",
     "reference",
     "paired",
+    "fleet",
 }
 _METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
 _NOT_SWEEPABLE = ("steps", "name")
@@ -151,7 +152,8 @@ def load_experiment(
     base = _parse_scenario(data, path, src)
     seed_values, n_steps = _parse_sizes(data, src, base, seeds, steps)
     specs = _parse_planners(data, path, src)
-    sweep = _parse_sweep(data, src, specs)
+    _check_fleet_planners(base, specs, src)
+    sweep = _parse_sweep(data, src, specs, base)
     names = [s.name for s in specs]
     refs = _parse_references(data, src, names)
     pairs = _parse_paired(data, src, names)
@@ -227,7 +229,10 @@ def _parse_top(data: dict, path: Path, src: str) -> dict[str, Any]:
 
 
 def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
-    """``scenario`` (a name, or a TOML path relative to the experiment) and its overrides."""
+    """``scenario`` (a name, or a TOML path relative to the experiment) and its overrides;
+    or ``fleet`` (a :class:`~scc_opt.fleet.Fleet`, design.md "Fleet")."""
+    if "fleet" in data:
+        return _parse_fleet(data, path, src)
     ref = _located(as_str, "scenario", data.get("scenario", "paper"), source=src, max_len=4095)
     overrides = _table(data, "scenario_overrides", src, {})
     try:
@@ -246,6 +251,67 @@ def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
         return base.replace(**overrides) if overrides else base
     except ConfigError as exc:
         raise exc.located(src) from None
+
+
+def _parse_fleet(data: dict, path: Path, src: str):
+    """``fleet``: a fleet file (name or path relative to the experiment) or an inline
+    ``[fleet]`` table with ``[[fleet.uav]]`` entries; ``scenario_overrides`` are shared."""
+    from .fleet import fleet_from_dict, load_fleet
+
+    if "scenario" in data:
+        raise ConfigError("give either 'scenario' or 'fleet', not both", "scenario", src)
+    ref = data["fleet"]
+    if isinstance(ref, dict):
+        try:
+            fleet = fleet_from_dict(ref, src, default_name=path.stem)
+        except ConfigError as exc:
+            field = f"fleet.{exc.field}" if exc.field else "fleet"
+            raise ConfigError(exc.reason, field, src) from None
+    elif isinstance(ref, str):
+        ref = _located(as_str, "fleet", ref, source=src, max_len=4095)
+        as_path("fleet", ref)
+        rel = path.parent / ref
+        try:
+            fleet = load_fleet(rel if ref.endswith(".toml") and _exists(rel) else ref)
+        except ConfigError as exc:
+            raise ConfigError(str(exc), field="fleet", source=src) from None
+    else:
+        raise ConfigError(f"expected a table or a file name, got {short_repr(ref)}", "fleet", src)
+    overrides = _table(data, "scenario_overrides", src, {})
+    try:
+        return fleet.replace(**overrides) if overrides else fleet
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, f"scenario_overrides.{exc.field}", src) from None
+
+
+def _check_fleet_planners(base, specs: list[PlannerSpec], src: str) -> None:
+    """Fleet planners in fleet experiments only, and only fleet planners there."""
+    from .fleet import Fleet
+    from .planning.fleet import is_fleet_type
+
+    fleet = isinstance(base, Fleet)
+    for i, spec in enumerate(specs):
+        if is_fleet_type(spec.type) and not fleet:
+            raise ConfigError(
+                f"{spec.name!r} is a fleet planner: it needs a fleet experiment ('fleet' key)",
+                f"planners[{i}]",
+                src,
+            )
+        if fleet and not is_fleet_type(spec.type):
+            raise ConfigError(
+                f"{spec.name!r} plans for one UAV; a fleet experiment takes fleet planners"
+                " (fleet-equal, fleet-paper, fleet-coupled; their 'control' names it)",
+                f"planners[{i}]",
+                src,
+            )
+
+
+def _scenario_keys(base) -> set[str]:
+    """Keys a sweep point applies to the scenario (or fleet) of a row."""
+    from .fleet import FLEET_SWEEP_KEYS, Fleet
+
+    keys = set(SCENARIO_OVERRIDES)
+    return keys | set(FLEET_SWEEP_KEYS) if isinstance(base, Fleet) else keys
 
 
 def _parse_sizes(
@@ -299,7 +365,7 @@ def _parse_planners(data: dict, path: Path, src: str) -> list[PlannerSpec]:
     return specs
 
 
-def _parse_sweep(data: dict, src: str, specs: list[PlannerSpec]) -> dict[str, list]:
+def _parse_sweep(data: dict, src: str, specs: list[PlannerSpec], base=None) -> dict[str, list]:
     """``[sweep]``: key = non-empty list; scenario keys or options of a listed planner."""
     sweep = _table(data, "sweep", src, {})
     points = 1
@@ -312,7 +378,7 @@ def _parse_sweep(data: dict, src: str, specs: list[PlannerSpec]) -> dict[str, li
                 field=f"sweep.{key}",
                 source=src,
             )
-        is_scen = key in SCENARIO_OVERRIDES
+        is_scen = key in _scenario_keys(base)
         is_opt = any(key in _option_names(s) for s in specs)
         if not (is_scen or is_opt):
             raise ConfigError(
@@ -337,9 +403,10 @@ def _build_rows(
     rows: list[Row] = []
     seen = set()
     keys = list(sweep)
+    scen_keys = _scenario_keys(base)
     for combo in itertools.product(*(sweep[k] for k in keys)):
         point = dict(zip(keys, combo, strict=True))
-        scen_over = {k: v for k, v in point.items() if k in SCENARIO_OVERRIDES}
+        scen_over = {k: v for k, v in point.items() if k in scen_keys}
         try:
             scen = base.replace(**scen_over) if scen_over else base
         except ConfigError as exc:
@@ -359,6 +426,9 @@ def _build_rows(
             row_spec = spec.with_options(**opt_over) if opt_over else spec
             horizon = row_spec.options.get("horizon", 1)
             params = {"alpha": scen.goal.alpha, "horizon": horizon, **opt_over}
+            if hasattr(scen, "uav_names"):  # a fleet: its size and budget, no horizon
+                params = {"alpha": scen.goal.alpha, "uavs": scen.M, **opt_over}
+                params["slot_budget"] = scen.slot_budget
             params.update({k: v for k, v in scen_over.items() if k != "alpha"})
             rows.append(
                 Row(
@@ -505,6 +575,14 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
                 sum(v for k, v in counts.items() if k not in OPTIMAL_STATUSES)
             ),
         }
+        if "per_uav" in rs[0]:  # a fleet: per-UAV means over seeds (design.md, "Fleet")
+            out["per_uav"] = {
+                "names": list(rs[0]["per_uav"]["names"]),
+                **{
+                    m: np.mean([r["per_uav"][m] for r in rs], axis=0).tolist()
+                    for m in ("control", "sensing", "mean_k")
+                },
+            }
         gaps = [r["gap_max"] for r in rs if np.isfinite(r["gap_max"])]
         if gaps:
             out["integer_gap_max"] = float(max(gaps))

@@ -41,10 +41,20 @@ from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario
 from .tomlio import read_toml
 from .validation import as_bool, as_int, as_name, as_path, short_repr
 
-__all__ = ["Fleet", "load_fleet", "fleet_from_dict", "FLEET_KEYS", "SHARED_ONLY", "MAX_UAVS"]
+__all__ = [
+    "Fleet",
+    "load_fleet",
+    "fleet_from_dict",
+    "FLEET_KEYS",
+    "FLEET_SWEEP_KEYS",
+    "SHARED_ONLY",
+    "MAX_UAVS",
+]
 
 #: keys of a fleet file besides the flat scenario keys
 FLEET_KEYS = ("name", "base", "slot_budget", "allow_skip", "uav", "description")
+#: fleet keys an experiment can sweep or override besides the shared scenario keys
+FLEET_SWEEP_KEYS = ("slot_budget", "allow_skip", "uavs")
 #: scenario keys a UAV entry may not override (the fleet shares its slots)
 SHARED_ONLY = ("K", "dt", "steps")
 #: most UAVs in one fleet
@@ -182,6 +192,21 @@ class Fleet:
             ),
             allow_skip=rest.get("allow_skip", self.allow_skip),
         )
+
+    @property
+    def goal(self):
+        """The shared scenario's goal prior (``alpha``, ``beta``; UAVs may override
+        ``Q_goal`` and ``R_goal``)."""
+        return self.base.goal
+
+    @property
+    def dynamics(self):
+        """The shared scenario's dynamics (``dt``; UAVs may override ``Q``)."""
+        return self.base.dynamics
+
+    @property
+    def sensing(self):
+        return self.base.sensing
 
     @property
     def scenario(self) -> Scenario:

@@ -31,7 +31,7 @@ from .fleet import Fleet
 from .inference import Belief, predict, update
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
-__all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams"]
+__all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,3 +287,40 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
         bounds=bounds,
         nodes=nodes,
     )
+
+
+def fleet_result(spec, planner) -> dict:
+    """One experiment run of a fleet as a plain dict (the keys of
+    :func:`scc_opt.executors.execute`, plus ``per_uav``: ``names``, ``control``,
+    ``sensing``, ``mean_k``, each (M,)); with ``keep_trace`` the trace arrays are (T, M)."""
+    fleet = spec.scenario
+    run = simulate_fleet(fleet, planner, spec.seed, spec.steps)
+    out = {
+        "row": spec.row,
+        "seed": spec.seed,
+        "control_cost": run.control_cost,
+        "sensing_cost": run.sensing_cost,
+        "total_cost": run.total_cost,
+        "mean_subcarriers": run.mean_subcarriers,
+        "plan_times": run.plan_times,
+        "solve_times": run.solve_times,
+        "status_counts": run.status_counts(),
+        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
+        "nodes_mean": float(run.nodes.mean()),
+        "per_uav": {
+            "names": list(run.uav_names),
+            "control": run.per_uav_control.tolist(),
+            "sensing": run.per_uav_sensing.tolist(),
+            "mean_k": run.per_uav_mean_k.tolist(),
+        },
+    }
+    if spec.keep_trace:
+        T = spec.steps
+        out["trace"] = {
+            "x": run.x,
+            "x_des": np.stack([sc.desired(np.arange(T + 1)) for sc in fleet.uavs], axis=1),
+            "k": run.k,
+            "cum_control": np.cumsum(run.control_costs, axis=0),
+            "cum_sensing": np.cumsum(run.sensing_costs, axis=0),
+        }
+    return out

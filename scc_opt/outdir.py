@@ -63,6 +63,7 @@ OUTPUT_NAMES = (
     "cumulative_costs.png",
     "alpha_tradeoff.png",
     "horizon.png",
+    "uav_costs.png",
 )
 _MAX_MARKER_BYTES = 1 << 20
 _FIELD = "--out"

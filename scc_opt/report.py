@@ -186,8 +186,13 @@ def render_report(exp: Experiment, summary: dict, figures: list[str]) -> str:
                 f"| {d['a']} | {d['b']} | {_params(d['params_a'])} | {_ci(d['total_cost'])} |"
                 f" {_ci(d['control_cost'])} | {_ci(d['sensing_cost'])} | {d['verdict']} |"
             )
-    lines += ["", "## Known discrepancies with the paper", ""]
-    lines += [f"- {n}" for n in known_discrepancies(exp)]
+    from .fleet_report import fleet_report_lines, is_fleet_experiment
+
+    if is_fleet_experiment(exp):  # per-UAV table instead of the paper's discrepancies
+        lines += ["", *fleet_report_lines(exp, summary)]
+    else:
+        lines += ["", "## Known discrepancies with the paper", ""]
+        lines += [f"- {n}" for n in known_discrepancies(exp)]
     if figures:
         lines += ["", "## Figures", ""]
         lines += [f"![{f}]({f})" for f in figures]
@@ -232,6 +237,10 @@ def _write_csv(path: Path, exp: Experiment, results: list[dict]) -> None:
 
 
 def _figures(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> list[str]:
+    from .fleet_report import fleet_figures, is_fleet_experiment
+
+    if is_fleet_experiment(exp):
+        return fleet_figures(out, exp, summary, results)
     import matplotlib
 
     matplotlib.use("Agg")

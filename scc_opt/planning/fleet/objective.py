@@ -1,143 +1,208 @@
-r"""One UAV's coupled sensing objective with skipped slots (design.md, "Fleet").
+r"""The UAVs' coupled sensing objectives, batched over UAVs and schedules, with skips.
 
-:class:`~scc_opt.planning.sensing.information.CovarianceObjective` with one more case: a
-planned slot ``tau`` with ``k_tau = 0`` is *skipped*: no measurement at all (neither the
-range nor the angle), so ``P_tau = M_tau`` and ``J = 0`` there. Batched over schedules
-``S`` (B, N) with a skip mask of the same shape (or one mask (N,) for every schedule):
+design.md, section "Fleet". For UAV ``i`` (its ``Q_i``, LQG weights ``Gamma_{i,tau}``,
+information coefficients ``a_{i,tau}``, covariance ``W_i``) and a schedule ``s_i`` (N,)
+the objective is that of :class:`~scc_opt.planning.sensing.information.
+CovarianceObjective`, with one more case: a slot with ``k = 0`` is *skipped* (no
+measurement at all, neither range nor angle), so ``P_tau = M_tau`` and ``J = 0`` there:
 
 .. math::
 
-    P_\tau = \begin{cases} M_\tau & \text{skipped} \\
-    M_\tau - M_\tau C^\top (C M_\tau C^\top + R(s_\tau))^{-1} C M_\tau & \text{else}
-    \end{cases}, \qquad
-    f(s) = \sum_\tau \operatorname{tr}(\Gamma_\tau P_\tau) + [\text{not skipped}]\, J(s_\tau).
+    P_{i,\tau} = \begin{cases} M_{i,\tau} & \text{skipped} \\
+    M_{i,\tau} - M_{i,\tau} C^\top (C M_{i,\tau} C^\top + R_i(s_{i,\tau}))^{-1} C M_{i,\tau}
+    & \text{else} \end{cases}, \qquad
+    f_i(s_i) = \sum_\tau \operatorname{tr}(\Gamma_{i,\tau} P_{i,\tau})
+    + [\text{not skipped}]\, J_i(s_{i,\tau}).
 
 A skip is less information than any measurement, so by the monotonicity of the Riccati
-recursion ``f`` with slot ``tau`` skipped is at least the trace part with any ``s_tau``;
-this is what makes the fleet relaxation valid on ``k in {0} u [1, k_h]``
-(:mod:`.program`).
+recursion the trace part with slot ``tau`` skipped is at least the trace part with any
+``s_tau``: this is what makes the fleet relaxation valid on ``k in {0} u [1, k_h]``
+(:mod:`.program`). Every evaluation is one batched recursion over all the UAVs asked for
+and all their schedules: ``S`` has shape (U, B, N) for U UAVs and B schedules each (the
+4x4 algebra of small batches is dominated by numpy's per-call cost, so one call for the
+fleet instead of one per UAV is what makes the fleet program fast).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ...errors import ConfigError
 from ...model import NX
-from ..sensing.information import Chords, CovarianceObjective
+from ..sensing.information import CSTEP
 
-__all__ = ["SkipObjective", "SkipView"]
+__all__ = ["FleetObjective", "SepTerms"]
 
 
-class SkipObjective(CovarianceObjective):
-    """:class:`CovarianceObjective` whose evaluations take a skip mask (module docstring).
+class SepTerms:
+    """Chords of ``J`` on one-step-wide intervals for U UAVs: ``mask``, ``slope``,
+    ``icpt`` of shape (U, N); on masked coordinates ``J`` is replaced by
+    ``icpt + slope * s`` (design.md, "Branch and bound")."""
 
-    ``info_coeff`` may be changed per plan with :meth:`set_info_coeff` (a position-dependent
-    channel gives one ``a_tau`` per planned step along the UAV's planned trajectory).
+    def __init__(self, mask, slope, icpt):
+        self.mask, self.slope, self.icpt = mask, slope, icpt
+
+
+class FleetObjective:
+    r"""``f_i``, gradients and Hessians of every UAV (module docstring).
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario, (M,)
+        Same ``A`` (the fleet's ``dt``) and measurement structure.
+    gammas : ndarray, shape (M, N, 4, 4)
+        The UAVs' LQG weights.
     """
 
-    def set_info_coeff(self, a) -> None:
-        """Replace ``a`` (scalar, or (N,) positive) and the constant of ``J``."""
-        if np.ndim(a) == 0:
-            self.a = float(a)
-        else:
-            self.a = np.asarray(a, dtype=float).reshape(self.N)
-        self.const = self.scenario.sensing_cost_s_const(self.a)
+    def __init__(self, scenarios, gammas):
+        self.scenarios = tuple(scenarios)
+        self.M = len(self.scenarios)
+        self.N = int(gammas.shape[1])
+        self.A = np.array(self.scenarios[0].dynamics.A)
+        self.Q = np.stack([np.array(sc.dynamics.Q) for sc in self.scenarios])
+        self.gammas = np.asarray(gammas, dtype=float)
+        ms = [sc.sensing.measurement_structure() for sc in self.scenarios]
+        C = np.asarray(ms[0].C)
+        if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
+            raise ConfigError("the fleet program needs each measurement to read one state", "C")
+        self.ik = int(np.argmax(C[ms[0].k_row]))
+        self.jf = int(np.argmax(C[ms[0].fixed_row]))
+        self.sigma_f2 = np.array([float(m.fixed_variance) for m in ms])
+        self.alpha = np.array([float(sc.goal.alpha) for sc in self.scenarios])
+        self.beta = np.array([float(sc.goal.beta) for sc in self.scenarios])
+        self.set_info_coeffs(None)
 
-    def forward(self, W, S, keep=False, sep: Chords | None = None, skip=None):
-        """``f`` (B,) of schedules ``S`` (B, N) with skipped slots ``skip`` (B, N) or (N,)
-        bool (None: none skipped); with ``keep`` also the ``P_tau`` list."""
-        if skip is None or not np.any(skip):
-            return super().forward(W, S, keep, sep)
-        A, AT, Q = self.A, self.A.T, self.Q
+    def set_info_coeffs(self, a) -> None:
+        """``a_{i,tau}``: None (every UAV's constant), or a sequence of M scalars or (N,)."""
+        rows = []
+        for i, sc in enumerate(self.scenarios):
+            ai = sc.sensing.info_coeff if a is None or a[i] is None else a[i]
+            ai = np.broadcast_to(np.asarray(ai, dtype=float), (self.N,)).copy()
+            if not np.all(np.isfinite(ai)) or np.any(ai <= 0):
+                raise ConfigError(f"expected positive numbers for UAV {i}", "info_coeff")
+            rows.append(ai)
+        self.a = np.stack(rows)  # (M, N)
+        log_s2 = np.log(self.sigma_f2)
+        self.const = self.beta[:, None] * (log_s2[:, None] - np.log(self.a))  # (M, N)
+
+    # ------------------------------------------------------------------ pieces
+    def J(self, s, uavs=None):
+        """``J_i(s)`` for ``s`` (U, ..., N) of the UAVs ``uavs`` (default all)."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        shape = (u.size,) + (1,) * (np.ndim(s) - 2) + (self.N,)
+        al = self.alpha[u].reshape((u.size,) + (1,) * (np.ndim(s) - 1))
+        be = self.beta[u].reshape(al.shape)
+        return al * s - be * np.log(s) + self.const[u].reshape(shape)
+
+    def chords(self, kl, kh) -> SepTerms | None:
+        r"""Chords of ``J`` on the coordinates whose interval is one step wide and does not
+        contain the skip; ``kl``, ``kh`` (M, N)."""
+        mask = ((kh - kl) == 1) & (kl >= 1)
+        if not mask.any():
+            return None
+        lo, hi = np.maximum(kl, 1.0) ** 2, np.maximum(kh, 1.0) ** 2
+        jl, jh = self.J(lo[:, None, :])[:, 0], self.J(hi[:, None, :])[:, 0]
+        slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
+        return SepTerms(mask, slope, jl - slope * lo)
+
+    # ------------------------------------------------------------------ recursion
+    def forward(self, Ws, S, skip=None, sep: SepTerms | None = None, uavs=None, keep=False):
+        """``f`` (U, B) of schedules ``S`` (U, B, N) (real or complex) of the UAVs ``uavs``
+        (default all) from their covariances ``Ws`` (M, 4, 4); ``skip`` (U, B, N) bool or
+        None; with ``keep`` also the list of ``P_tau`` (U B, 4, 4)."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        U, B, N = S.shape
+        A, AT = self.A, self.A.T
         ik, jf = self.ik, self.jf
-        B = S.shape[0]
-        skip = np.broadcast_to(skip, S.shape)
-        Ssafe = np.where(skip, 1.0, S)
-        P = np.broadcast_to(W, (B, NX, NX)).astype(S.dtype)
-        f = np.where(skip, 0.0, self.sep_terms(Ssafe, sep)).sum(axis=1)
+        Ssafe = S if skip is None else np.where(skip, 1.0, S)
+        terms = self.J(Ssafe, u)
+        if sep is not None:
+            sm = sep.mask[u][:, None, :]
+            terms = np.where(sm, sep.icpt[u][:, None, :] + sep.slope[u][:, None, :] * Ssafe, terms)
+        if skip is not None:
+            terms = np.where(skip, 0.0, terms)
+        f = terms.sum(axis=2).reshape(U * B)
+        R = U * B
+        Q = np.repeat(self.Q[u], B, axis=0)  # (R, 4, 4)
+        sf2 = np.repeat(self.sigma_f2[u], B)
+        gam = np.repeat(self.gammas[u], B, axis=0)  # (R, N, 4, 4)
+        rinv = (1.0 / (self.a[u][:, None, :] * Ssafe)).reshape(R, N)
+        sk = None if skip is None else skip.reshape(R, N)
+        P = np.repeat(np.asarray(Ws)[u], B, axis=0).astype(S.dtype)
         Ps = []
-        rinv = 1.0 / (self.a * Ssafe)
-        for tau in range(self.N):
+        for tau in range(N):
             Mm = A @ P @ AT + Q
             s11 = Mm[:, ik, ik] + rinv[:, tau]
-            s22 = Mm[:, jf, jf] + self.sigma_f2
+            s22 = Mm[:, jf, jf] + sf2
             s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
             det = s11 * s22 - s12 * s12
-            Sinv = np.empty((B, 2, 2), dtype=S.dtype)
+            Sinv = np.empty((R, 2, 2), dtype=S.dtype)
             Sinv[:, 0, 0] = s22 / det
             Sinv[:, 1, 1] = s11 / det
             Sinv[:, 0, 1] = Sinv[:, 1, 0] = -s12 / det
             MC = Mm[:, :, [ik, jf]]
-            upd = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
-            P = np.where(skip[:, tau, None, None], Mm, upd)
+            P = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
+            if sk is not None and sk[:, tau].any():
+                P = np.where(sk[:, tau, None, None], Mm, P)
             P = 0.5 * (P + P.transpose(0, 2, 1))
-            f = f + (self.gammas[tau] * P).sum(axis=(1, 2))
+            f = f + (gam[:, tau] * P).sum(axis=(1, 2))
             if keep:
                 Ps.append(P)
-        return f, Ps
+        return f.reshape(U, B), Ps
 
-    def fg(self, W, S, sep: Chords | None = None, skip=None):
-        """``f`` (B,) and ``g`` (B, N); ``g = 0`` on skipped slots."""
-        if skip is None or not np.any(skip):
-            return super().fg(W, S, sep)
-        f, Ps = self.forward(W, S, keep=True, sep=sep, skip=skip)
+    def fg(self, Ws, S, skip=None, sep=None, uavs=None):
+        """``f`` (U, B) and ``g`` (U, B, N) (``g = 0`` on skipped slots), by reverse mode."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        U, B, N = S.shape
+        f, Ps = self.forward(Ws, S, skip, sep, u, keep=True)
         A, AT = self.A, self.A.T
         ik, jf = self.ik, self.jf
-        B = S.shape[0]
-        skip = np.broadcast_to(skip, S.shape)
-        g = np.zeros_like(S)
-        Pbar = np.zeros((B, NX, NX), dtype=S.dtype)
+        R = U * B
+        Sf = S.reshape(R, N)
+        a = np.repeat(self.a[u], B, axis=0)  # (R, N)
+        sf2 = np.repeat(self.sigma_f2[u], B)
+        gam = np.repeat(self.gammas[u], B, axis=0)
+        sk = None if skip is None else skip.reshape(R, N)
+        g = np.zeros((R, N), dtype=S.dtype)
+        Pbar = np.zeros((R, NX, NX), dtype=S.dtype)
         eye = np.eye(NX)
-        for tau in range(self.N - 1, -1, -1):
-            a = self.a_at(tau)
-            Pbar = Pbar + self.gammas[tau]
+        for tau in range(N - 1, -1, -1):
+            Pbar = Pbar + gam[:, tau]
             P = Ps[tau]
             p1 = P[:, :, ik]
-            g[:, tau] = -a * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
+            g[:, tau] = -a[:, tau] * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
             if tau == 0:
                 break
-            T = np.broadcast_to(eye, (B, NX, NX)).astype(S.dtype)
-            T[:, :, ik] -= p1 * (a * S[:, tau])[:, None]
-            T[:, :, jf] -= P[:, :, jf] / self.sigma_f2
-            T = np.where(skip[:, tau, None, None], eye, T)
+            T = np.broadcast_to(eye, (R, NX, NX)).astype(S.dtype)
+            T[:, :, ik] -= p1 * (a[:, tau] * Sf[:, tau])[:, None]
+            T[:, :, jf] -= P[:, :, jf] / sf2[:, None]
+            if sk is not None and sk[:, tau].any():
+                T = np.where(sk[:, tau, None, None], eye, T)
             Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
-        Ssafe = np.where(skip, 1.0, S)
-        dJ = self.alpha - self.beta / Ssafe
-        g += dJ if sep is None else np.where(sep.mask, sep.slope, dJ)
-        return f, np.where(skip, 0.0, g)
+        g = g.reshape(U, B, N)
+        Ssafe = S if skip is None else np.where(skip, 1.0, S)
+        dJ = self.alpha[u][:, None, None] - self.beta[u][:, None, None] / Ssafe
+        if sep is not None:
+            dJ = np.where(sep.mask[u][:, None, :], sep.slope[u][:, None, :], dJ)
+        g = g + dJ
+        if skip is not None:
+            g = np.where(skip, 0.0, g)
+        return f, g
 
-    def fgh_skip(self, W, s, idx, sep=None, skip=None):
-        """``f``, ``g`` (N,) and the Hessian block on ``idx`` by complex step."""
-        if idx.size == 0:
-            f, g = self.fg(W, s[None, :], sep, skip)
-            return float(f[0]), g[0], np.zeros((0, 0))
-        S = np.tile(s.astype(complex), (idx.size, 1))
-        S[np.arange(idx.size), idx] += 1j * 1e-20
-        f, g = self.fg(W, S, sep, skip)
-        H = g.imag[:, idx] / 1e-20
-        return float(f.real[0]), g.real[0].copy(), 0.5 * (H + H.T)
+    def fgh(self, Ws, s, skip=None, sep=None):
+        """Every UAV's ``f`` (M,), ``g`` (M, N) and Hessian (M, N, N) at ``s`` (M, N), by
+        complex-step differentiation of the gradient (one batched call)."""
+        N = self.N
+        Sc = np.repeat(s.astype(complex)[:, None, :], N, axis=1)  # (M, N, N)
+        Sc[:, np.arange(N), np.arange(N)] += 1j * CSTEP
+        sk = None if skip is None else np.repeat(skip[:, None, :], N, axis=1)
+        f, g = self.fg(Ws, Sc, sk, sep)
+        H = g.imag / CSTEP  # H[i, j, :] = d g_i / d s_j
+        H = 0.5 * (H + H.transpose(0, 2, 1))
+        return f.real[:, 0].copy(), g.real[:, 0].copy(), H
 
-    def f_int(self, W, ks):
-        """Exact ``f`` of integer schedules ``ks`` (B, N); ``k = 0`` is a skip."""
+    def f_int(self, Ws, ks, uavs=None):
+        """Exact ``f`` of integer schedules ``ks`` (U, B, N); ``k = 0`` is a skip."""
         ks = np.asarray(ks, dtype=float)
         skip = ks == 0
-        return self.forward(W, ks**2, skip=skip if skip.any() else None)[0]
-
-
-class SkipView:
-    """The objective with a fixed skip mask (N,), in the interface the Newton relaxation
-    (:func:`~scc_opt.planning.sensing.newton.newton_box`) calls: ``N``, ``alpha``,
-    ``beta``, ``fgh`` and ``forward``."""
-
-    def __init__(self, obj: SkipObjective, skip: np.ndarray | None):
-        self.obj = obj
-        self.skip = skip if skip is not None and skip.any() else None
-        self.N, self.alpha, self.beta = obj.N, obj.alpha, obj.beta
-
-    def fgh(self, W, s, idx, sep=None):
-        if self.skip is None:
-            return self.obj.fgh(W, s, idx, sep)
-        return self.obj.fgh_skip(W, s, idx, sep, self.skip)
-
-    def forward(self, W, S, keep=False, sep=None):
-        return self.obj.forward(W, S, keep, sep, self.skip)
+        return self.forward(Ws, ks**2, skip if skip.any() else None, uavs=uavs)[0]

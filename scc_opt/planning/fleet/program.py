@@ -50,7 +50,7 @@ from ...validation import as_choice, as_int, as_positive
 from ..riccati import finite_horizon_weights
 from ..sensing.branch_bound import branch_and_bound
 from ..sensing.coupling import Coupling
-from .objective import SkipObjective, SkipView
+from .objective import FleetObjective
 
 __all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
 
@@ -148,7 +148,7 @@ class FleetSensing:
         self.time_limit_s = as_positive("time_limit_s", time_limit_s)
         self.tol = as_positive("tol", tol, allow_zero=True)
         self.coupling = slot_coupling(M, N, self.budget)
-        self.objectives = []
+        gammas = []
         for i, sc in enumerate(self.scenarios):
             dyn, goal = sc.dynamics, sc.goal
             Qf = goal.Q_goal if terminal_Qs is None else terminal_Qs[i]
@@ -160,67 +160,46 @@ class FleetSensing:
                 np.array(Qf),
                 N,
             )
-            self.objectives.append(SkipObjective(sc, w.gammas))
+            gammas.append(w.gammas)
+        self.obj = FleetObjective(self.scenarios, np.stack(gammas))
         self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm starts (the last slot prices and schedule) between runs."""
+        """Forget the warm starts (the last slot prices, relaxed point and schedule)."""
         self._mu = np.zeros(self.N)
         self._prev = None
+        self._prev_s = None
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
-        """``a_{i,tau}``: (M,) or (M, N) positive, or None for every UAV's constant."""
-        for i, obj in enumerate(self.objectives):
-            ai = obj.scenario.sensing.info_coeff if a is None else a[i]
-            obj.set_info_coeff(ai)
+        """``a_{i,tau}``: a sequence of M scalars or (N,) arrays, or None for every UAV's
+        constant."""
+        self.obj.set_info_coeffs(a)
 
     def per_uav(self, Ws, ks) -> np.ndarray:
         """``f_i(k_i)`` for schedules ``ks`` (M, N), (M,)."""
-        ks = np.asarray(ks).reshape(self.M, self.N)
-        return np.array(
-            [
-                float(o.f_int(W, k[None, :])[0])
-                for o, W, k in zip(self.objectives, Ws, ks, strict=True)
-            ]
-        )
+        ks = np.asarray(ks).reshape(self.M, 1, self.N)
+        return self.obj.f_int(Ws, ks)[:, 0]
 
     def _evaluator(self, Ws):
-        """``evaluate(K) -> f`` over flat schedules (B, M N), recomputing only the UAVs whose
-        block differs from the last schedule evaluated alone (moves touch one or two)."""
-        M, N, objs = self.M, self.N, self.objectives
-        cache = {"base": None, "vals": None}
-
-        def per(i, Ki):
-            return objs[i].f_int(Ws[i], Ki)
+        """``evaluate(K) -> f`` (B,) over flat schedules ``K`` (B, M N): one batched call."""
+        M, N = self.M, self.N
 
         def evaluate(Kf):
             Kf = np.asarray(Kf)
-            B = Kf.shape[0]
-            base = cache["base"]
-            vals = np.empty((B, M))
-            for i in range(M):
-                Ki = Kf[:, i * N : (i + 1) * N]
-                if base is None:
-                    vals[:, i] = per(i, Ki)
-                    continue
-                diff = np.any(Ki != base[i * N : (i + 1) * N], axis=1)
-                vals[:, i] = cache["vals"][i]
-                if diff.any():
-                    vals[diff, i] = per(i, Ki[diff])
-            if B == 1:  # a schedule evaluated alone is the new base
-                cache["base"], cache["vals"] = Kf[0].copy(), vals[0].copy()
-            return vals.sum(axis=1)
+            ks = Kf.reshape(Kf.shape[0], M, N).transpose(1, 0, 2)
+            return self.obj.f_int(Ws, ks).sum(axis=0)
 
         return evaluate
 
     # ------------------------------------------------------------------ relaxation
     def _node_data(self, kl, kh):
-        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed and skip-possible masks, the
-        secant coefficients and each slot's right-hand side, and the J shift."""
+        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
+        each slot's right-hand side, and the total J shift of the skip-open coordinates."""
+        M, N = self.M, self.N
         skip_fixed = kh == 0
         skip_open = (kl == 0) & (kh > 0)
         klo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
@@ -229,29 +208,13 @@ class FleetSensing:
         c = np.where(skip_fixed, 0.0, 1.0 / (klo + khi))
         use0 = np.where(skip_fixed | skip_open, 0.0, klo)  # least budget use
         const = use0 - c * lo  # budget use >= const + c s on the node
-        r = self.budget - const.reshape(self.M, self.N).sum(axis=0)
-        shift = np.zeros(self.M * self.N)
+        r = self.budget - const.reshape(M, N).sum(axis=0)
+        shift = 0.0
         if skip_open.any():
-            for i, obj in enumerate(self.objectives):
-                sl = slice(i * self.N, (i + 1) * self.N)
-                jl = obj.scenario.sensing_cost_s(lo[sl], obj.a)
-                jh = obj.scenario.sensing_cost_s(hi[sl], obj.a)
-                shift[sl] = np.where(skip_open[sl], np.maximum(0.0, np.maximum(jl, jh)), 0.0)
-        return lo, hi, skip_fixed, c, r, float(shift.sum())
-
-    def _chords(self, obj, kl, kh):
-        """Chords of ``J`` on one-step intervals that do not contain the skip."""
-        kk = np.maximum(kl, 1.0)
-        mask = ((kh - kl) == 1) & (kl >= 1)
-        if not mask.any():
-            return None
-        from ..sensing.information import Chords
-
-        lo, hi = kk**2, np.maximum(kh, 1.0) ** 2
-        jl = obj.scenario.sensing_cost_s(lo, obj.a)
-        jh = obj.scenario.sensing_cost_s(hi, obj.a)
-        slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
-        return Chords(mask, slope, jl - slope * lo)
+            jl = self.obj.J(lo.reshape(M, 1, N))[:, 0].reshape(-1)
+            jh = self.obj.J(hi.reshape(M, 1, N))[:, 0].reshape(-1)
+            shift = float(np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0).sum())
+        return lo, hi, skip_fixed, c, r, shift
 
     def relax(self, Ws, kl, kh, s0=None, mu0=None):
         """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
@@ -260,19 +223,21 @@ class FleetSensing:
         M, N = self.M, self.N
         n = M * N
         lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
-        if np.any(r < -1e-9 * max(1.0, self.budget)):
+        least = (np.where(skip_fixed | (kl == 0), 0.0, np.maximum(kl, 1.0))).reshape(M, N)
+        if np.any(least.sum(axis=0) > self.budget + 1e-9 * max(1.0, self.budget)):
             return np.where(skip_fixed, 0.0, lo), math.inf, "infeasible", 0.0
-        r = np.maximum(r, 0.0)
-        views, seps, sl = [], [], []
-        for i, obj in enumerate(self.objectives):
-            a = slice(i * N, (i + 1) * N)
-            sl.append(a)
-            views.append(SkipView(obj, skip_fixed[a]))
-            seps.append(self._chords(obj, kl[a], kh[a]))
+        # a slot with no room left pins its coordinates at their lower ends (c > 0): fix
+        # them, so that the QP never sees a row that is active with all its bounds
+        room = (r - (self.coupling.rows * c[None, :]) @ lo) <= 1e-12 * max(1.0, self.budget)
+        if room.any():
+            pin = np.tile(room, M) & (c > 0)
+            hi = np.where(pin, lo, hi)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        sep = self.obj.chords(kl.reshape(M, N), kh.reshape(M, N))
         # the slot rows over the flat vector: sum_i c_{i,tau} s_{i,tau} <= r_tau
         Crow = self.coupling.rows * c[None, :]
         if s0 is None:
-            s0 = np.concatenate([np.full(N, o.beta / o.alpha) for o in self.objectives])
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
         s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
         over = Crow @ (s - lo)
         room = r - Crow @ lo
@@ -280,24 +245,20 @@ class FleetSensing:
             theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
             s = lo + max(0.0, theta) * (s - lo)
         fixed = hi <= lo
-        nonfixed = [np.flatnonzero(~fixed[a]) for a in sl]
+        blocks = np.arange(n).reshape(M, N)
 
         def evaluate(svec, hess):
-            fs, g = 0.0, np.empty(n)
-            H = np.zeros((n, n)) if hess else None
+            S2 = svec.reshape(M, N)
+            if not hess:
+                sk1 = None if sk is None else sk[:, None, :]
+                return float(self.obj.forward(Ws, S2[:, None, :], sk1, sep)[0].sum()), None, None
+            f, g, Hb = self.obj.fgh(Ws, S2, sk, sep)
+            H = np.zeros((n, n))
             for i in range(M):
-                a = sl[i]
-                if hess:
-                    fi, gi, Hi = views[i].fgh(Ws[i], svec[a], nonfixed[i], seps[i])
-                    idx = nonfixed[i] + i * N
-                    H[np.ix_(idx, idx)] = Hi
-                else:
-                    fi = float(views[i].forward(Ws[i], svec[a][None, :], sep=seps[i])[0][0])
-                    gi = None
-                fs += fi
-                if hess:
-                    g[a] = gi
-            return fs, g, H
+                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
+            H[fixed, :] = 0.0
+            H[:, fixed] = 0.0
+            return float(f.sum()), g.reshape(-1), H
 
         mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
         best_lb = -math.inf
@@ -312,8 +273,10 @@ class FleetSensing:
                 break
             Hq = H.copy()
             Hq[fixed, fixed] = 1.0
+            g = np.where(fixed, 0.0, g)
             Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
-            bu = np.concatenate([hi - s, r - Crow @ s])
+            # s is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - s, np.maximum(r - Crow @ s, 0.0)])
             bl[:n] = lo - s
             bu[:n][fixed] = 0.0
             bl[:n][fixed] = 0.0
@@ -402,32 +365,55 @@ class FleetSensing:
             cand[np.arange(idx.size), idx] -= 1
             k = cand[int(np.argmin(evaluate(cand)))]
 
-    def _local_search(self, evaluate, k, fk, max_rounds=200):
-        """Best improvement over ``+-1`` moves and same-slot transfers ``(i, tau) -> (j,
-        tau)`` (the only pair moves a per-slot budget makes useful)."""
-        M, N = self.M, self.N
-        n = M * N
-        eye = np.eye(n, dtype=int)
-        moves = [eye, -eye]
-        if M > 1:
-            pi, pj = np.where(~np.eye(M, dtype=bool))
-            for tau in range(N):
-                moves.append(eye[pi * N + tau] - eye[pj * N + tau])
-        moves = np.vstack(moves)
+    def _local_search(self, Ws, k, fk, max_rounds=500):
+        """Best improvement over ``+-1`` moves and same-slot transfers ``(j, tau) -> (i,
+        tau)`` (the only pair moves a per-slot budget makes useful). A move changes at most
+        two UAVs' objectives and those separately, so every candidate's value comes from
+        each UAV's ``f_i(k_i +- e_tau)`` (2N evaluations per UAV, redone only for the UAVs
+        a move changes)."""
+        M, N, b = self.M, self.N, self.budget
+        K2 = np.asarray(k, dtype=int).reshape(M, N).copy()
+        lo, hi = self.k_min, self.K
+        eye = np.eye(N, dtype=int)
+        fv, up, dn = np.empty(M), np.empty((M, N)), np.empty((M, N))
+
+        def refresh(idx):
+            idx = np.atleast_1d(idx)
+            rows = np.concatenate(
+                [K2[idx][:, None, :], K2[idx][:, None, :] + eye, K2[idx][:, None, :] - eye],
+                axis=1,
+            )  # (U, 2N + 1, N)
+            ok = (rows >= lo).all(2) & (rows <= hi).all(2)
+            vals = np.where(ok, self.obj.f_int(Ws, np.clip(rows, lo, hi), uavs=idx), np.inf)
+            fv[idx], up[idx], dn[idx] = vals[:, 0], vals[:, 1 : N + 1], vals[:, N + 1 :]
+
+        refresh(np.arange(M))
+        tol = 1e-14 * max(1.0, abs(float(fv.sum())))
         for _ in range(max_rounds):
-            cand = k[None, :] + moves
-            ok = (cand >= self._kmin).all(1) & (cand <= self._kmax).all(1)
-            ok &= self.coupling.feasible(cand)
-            cand = cand[ok]
-            if cand.shape[0] == 0:
+            room = K2.sum(axis=0) < b  # (N,) slots with a free subcarrier
+            d_up = np.where(room[None, :], up - fv[:, None], np.inf)
+            d_dn = dn - fv[:, None]
+            # transfers: +1 to i, -1 to j in the same slot (i != j)
+            d_tr = (up - fv[:, None])[:, None, :] + (dn - fv[:, None])[None, :, :]
+            d_tr[np.arange(M), np.arange(M), :] = np.inf
+            best = [float(d_up.min()), float(d_dn.min()), float(d_tr.min())]
+            which = int(np.argmin(best))
+            if not best[which] < -tol:
                 break
-            fc = evaluate(cand)
-            j = int(np.argmin(fc))
-            if fc[j] >= fk - 1e-14 * max(1.0, abs(fk)):
-                break
-            k, fk = cand[j], float(fc[j])
-            evaluate(k[None, :])  # the new base of the evaluator's cache
-        return k, fk
+            if which == 0:
+                i, tau = np.unravel_index(int(np.argmin(d_up)), d_up.shape)
+                K2[i, tau] += 1
+                refresh(i)
+            elif which == 1:
+                i, tau = np.unravel_index(int(np.argmin(d_dn)), d_dn.shape)
+                K2[i, tau] -= 1
+                refresh(i)
+            else:
+                i, j, tau = np.unravel_index(int(np.argmin(d_tr)), d_tr.shape)
+                K2[i, tau] += 1
+                K2[j, tau] -= 1
+                refresh(np.array([i, j]))
+        return K2.reshape(-1), float(fv.sum())
 
     def solve(self, Ws) -> FleetSensingResult:
         """Plan every UAV's ``k_{t+1..t+N}`` from the covariances ``Ws`` (M, 4, 4)."""
@@ -436,7 +422,12 @@ class FleetSensing:
         if len(Ws) != self.M:
             raise ConfigError(f"expected {self.M} covariances, got {len(Ws)}", field="W")
         kl0, kh0 = self._kmin.copy(), self._kmax.copy()
-        s_root, root_lb, _, solve_time = self.relax(Ws, kl0, kh0, mu0=self._mu)
+        s_warm = None
+        if self._prev_s is not None:
+            p2 = self._prev_s.reshape(self.M, self.N)
+            s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
+        s_root, root_lb, _, solve_time = self.relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
+        self._prev_s = np.where(s_root > 0, s_root, 1.0)
         evaluate = self._evaluator(Ws)
         # incumbents: the rounded relaxation, and the last plan shifted by one slot
         starts = [self._round(evaluate, s_root, kl0, kh0)]
@@ -447,8 +438,7 @@ class FleetSensing:
         vals = [float(evaluate(k[None, :])[0]) for k in starts]
         j = int(np.argmin(vals))
         k, fk = starts[j], vals[j]
-        evaluate(k[None, :])
-        k, fk = self._local_search(evaluate, k, fk)
+        k, fk = self._local_search(Ws, k, fk)
         status, nodes, bound = "optimal", 1, min(root_lb, fk)
         if self.integer == "exact":
             bb = branch_and_bound(
