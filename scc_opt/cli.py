@@ -147,6 +147,19 @@ def _cmd_list(args) -> int:
 def _cmd_bench(args) -> int:
     from .bench import run_bench, run_compare
 
+    if args.fleet is not None:
+        from .fleet_bench import run_fleet_bench
+
+        return run_fleet_bench(
+            args.fleet,
+            planners=args.planners,
+            sizes=args.uavs,
+            steps=args.steps if args.steps != 200 else 50,
+            repeat=args.repeat,
+            out=args.out,
+        )
+    if args.uavs is not None:
+        raise ConfigError("only with --fleet", field="--uavs")
     if args.compare:
         return run_compare(planners=args.planners, steps=args.steps, out=args.out)
     return run_bench(planners=args.planners, steps=args.steps, repeat=args.repeat, out=args.out)
@@ -201,6 +214,18 @@ def build_parser() -> argparse.ArgumentParser:
         " when installed: the 'bench' extra), interleaved on the same closed-loop"
         " beliefs, with u0 against an exact reference (default planners: efe-n10, ce-n10,"
         " efe-n10-limited, ce-n10-limited)",
+    )
+    b.add_argument(
+        "--fleet",
+        help="fleet planners on this fleet file or name (default planners: fleet-equal,"
+        " fleet-coupled, fleet-coupled-exact; default steps 50): median ms per slot and"
+        " certified gap against the fleet size",
+    )
+    b.add_argument(
+        "--uavs",
+        type=int,
+        nargs="*",
+        help="fleet sizes (with --fleet; default 1 2 4 8 16 up to the fleet's size)",
     )
     b.set_defaults(func=_cmd_bench)
     return p

@@ -155,8 +155,9 @@ def simulate_fleet(fleet: Fleet, planner, seed: int, steps: int | None = None) -
     """
     if not isinstance(fleet, Fleet):
         raise ConfigError(f"expected a Fleet, got {short_repr(fleet)}", field="fleet")
-    if getattr(planner, "fleet", None) is not fleet:
-        raise ConfigError("the planner was built for another fleet", field="planner")
+    pf = getattr(planner, "fleet", None)
+    if pf is None or pf.uav_names != fleet.uav_names or pf.slot_budget != fleet.slot_budget:
+        raise ConfigError("expected a fleet planner built for this fleet", field="planner")
     if steps is None:
         steps = fleet.steps
     for name, v in (("steps", steps), ("seed", seed)):

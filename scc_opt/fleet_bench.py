@@ -1,0 +1,116 @@
+"""``scc-opt bench --fleet``: per-slot plan latency of fleet planners against fleet size.
+
+For each fleet size ``M`` (the first ``M`` UAVs of the fleet file) and each fleet planner,
+``repeat`` closed-loop runs of ``steps`` slots (seeds 0..repeat-1); per slot the wall time
+of the fleet's ``plan()`` (every UAV's control plan plus the allocation). The first slot
+of a run (solver set-up, no warm start) is left out. Reported: median and p95 in ms, the
+allocation program's certified gap (absolute and relative to ``max(1, |objective|)``),
+nodes, and the statuses. Timings are measurements, not assertions.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+
+__all__ = ["bench_fleet", "run_fleet_bench", "DEFAULT_FLEET_PLANNERS", "DEFAULT_SIZES"]
+
+DEFAULT_FLEET_PLANNERS = ["fleet-equal", "fleet-coupled", "fleet-coupled-exact"]
+DEFAULT_SIZES = [1, 2, 4, 8, 16]
+
+
+def bench_fleet(planner: str, fleet, steps: int, repeat: int) -> dict:
+    """Latency statistics of one fleet planner on one fleet (module docstring)."""
+    from .fleet_simulation import simulate_fleet
+    from .planning.config import load_planner
+
+    p = load_planner(planner, fleet)
+    plan_t, gaps, rel, nodes, statuses = [], [], [], [], {}
+    for seed in range(repeat):
+        run = simulate_fleet(fleet, p, seed=seed, steps=steps)
+        plan_t.append(run.plan_times[1:])
+        g = run.gaps[1:]
+        obj = g + run.bounds[1:]
+        gaps.append(g)
+        rel.append(g / np.maximum(1.0, np.abs(obj)))
+        nodes.append(run.nodes[1:])
+        for k, v in run.status_counts().items():
+            statuses[k] = statuses.get(k, 0) + v
+    ms = np.concatenate(plan_t) * 1e3
+    g, r, nd = np.concatenate(gaps), np.concatenate(rel), np.concatenate(nodes)
+    out = {
+        "planner": planner,
+        "uavs": fleet.M,
+        "slot_budget": fleet.slot_budget,
+        "slots_measured": int(ms.size),
+        "plan_ms": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
+        "status_counts": statuses,
+    }
+    if np.isfinite(g).any():
+        out["gap"] = {"median": float(np.nanmedian(g)), "max": float(np.nanmax(g))}
+        out["gap_rel"] = {"median": float(np.nanmedian(r)), "max": float(np.nanmax(r))}
+        out["nodes"] = {"median": float(np.median(nd)), "max": int(nd.max())}
+    return out
+
+
+def run_fleet_bench(
+    fleet: str,
+    planners: list[str] | None = None,
+    sizes: list[int] | None = None,
+    steps: int = 50,
+    repeat: int = 1,
+    out: str | None = None,
+    stream=None,
+) -> int:
+    """Benchmark fleet planners on the first ``M`` UAVs of ``fleet`` for each ``M`` in
+    ``sizes``; print a table and write JSON (default ``results/bench-fleet.json``)."""
+    from .fleet import load_fleet
+
+    stream = sys.stdout if stream is None else stream
+    if steps < 2:
+        raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
+    if repeat < 1:
+        raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
+    base = load_fleet(fleet)
+    sizes = sizes or [m for m in DEFAULT_SIZES if m <= base.M]
+    for m in sizes:
+        if not 1 <= m <= base.M:
+            raise ConfigError(f"expected fleet sizes in 1..{base.M}, got {m}", field="--uavs")
+    rows = []
+    print(
+        f"{'planner':<24} {'M':>3} {'plan med':>9} {'p95':>9} {'gap max':>9} {'rel gap':>9}"
+        f" {'nodes':>6}  [ms]",
+        file=stream,
+    )
+    for m in sizes:
+        fl = base.replace(uavs=m)
+        for name in planners or DEFAULT_FLEET_PLANNERS:
+            r = bench_fleet(name, fl, steps, repeat)
+            rows.append(r)
+            gap = f"{r['gap']['max']:>9.2e}" if "gap" in r else f"{'-':>9}"
+            rg = f"{r['gap_rel']['max']:>9.2e}" if "gap_rel" in r else f"{'-':>9}"
+            nd = f"{r['nodes']['median']:>6.0f}" if "nodes" in r else f"{'-':>6}"
+            print(
+                f"{name:<24} {m:>3} {r['plan_ms']['median']:>9.3f} {r['plan_ms']['p95']:>9.3f}"
+                f" {gap} {rg} {nd}",
+                file=stream,
+                flush=True,
+            )
+    doc = {
+        "fleet": base.name,
+        "steps": steps,
+        "repeat": repeat,
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+        "rows": rows,
+    }
+    path = Path(out) if out else Path("results") / "bench-fleet.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {path}", file=stream)
+    return 0
