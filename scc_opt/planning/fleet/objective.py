@@ -8,7 +8,7 @@ measurement at all, neither range nor angle), so ``P_tau = M_tau`` and ``J = 0``
 
 .. math::
 
-    P_{i,\tau} = \begin{cases} M_{i,\tau} & \text{skipped} \\
+    P_{i,\tau} = \begin{cases} M_{i,\tau} & \text{skipped} \
     M_{i,\tau} - M_{i,\tau} C^\top (C M_{i,\tau} C^\top + R_i(s_{i,\tau}))^{-1} C M_{i,\tau}
     & \text{else} \end{cases}, \qquad
     f_i(s_i) = \sum_\tau \operatorname{tr}(\Gamma_{i,\tau} P_{i,\tau})
@@ -201,8 +201,86 @@ class FleetObjective:
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return f.real[:, 0].copy(), g.real[:, 0].copy(), H
 
+    # ------------------------------------------------------------------ k coordinates
+    def k_relaxed(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+        r"""The relaxation in ``k`` on the box ``[kl, kh]`` (design.md, "Fleet"): every
+        argument (M, N), ``k`` real or complex (B = 1 schedule per UAV). Returns ``f`` (M,)
+        and ``g`` (M, N) of
+
+        .. math::
+
+            \tilde f_i(k) = T_i(q(k)) + \sum_\tau \tilde J_{i,\tau}(k_\tau), \qquad
+            q(k) = (k_l + k_h) k - k_l k_h \ge k^2,
+
+        ``T_i`` the trace part (non-increasing in ``s``, convex), ``\tilde J`` the sensing
+        cost ``J(k^2)`` (convex in ``k``) minus ``shift`` (M, N), or on ``chords`` (a mask
+        (M, N)) its chord in ``k`` through ``k_l`` and ``k_h``; skipped slots contribute
+        neither. ``\tilde f_i \le f_i`` at every integer point of the box and is convex.
+        """
+        w = kl + kh
+        q = w * k - kl * kh
+        Sq = q[:, None, :]
+        sk = None if skip is None else skip[:, None, :]
+        f, g = self.fg(Ws, Sq, sk)
+        qs = q if skip is None else np.where(skip, 1.0, q)
+        Jq = self.J(qs[:, None, :])[:, 0]
+        dJq = self.alpha[:, None] - self.beta[:, None] / qs
+        if skip is not None:
+            Jq, dJq = np.where(skip, 0.0, Jq), np.where(skip, 0.0, dJq)
+        fT = f[:, 0] - Jq.sum(axis=1)
+        gT = (g[:, 0] - dJq) * w
+        ks = k if skip is None else np.where(skip, 1.0, k)
+        Jk = self.J((ks**2)[:, None, :])[:, 0]
+        dJk = (self.alpha[:, None] - self.beta[:, None] / ks**2) * 2 * ks
+        if chords is not None and chords.any():
+            lo2, hi2 = np.maximum(kl, 1.0), np.maximum(kh, 1.0)
+            jl = self.J((lo2**2)[:, None, :])[:, 0]
+            jh = self.J((hi2**2)[:, None, :])[:, 0]
+            slope = np.where(chords, (jh - jl) / np.where(chords, hi2 - lo2, 1.0), 0.0)
+            Jk = np.where(chords, jl + slope * (ks - lo2), Jk)
+            dJk = np.where(chords, slope, dJk)
+        if shift is not None:
+            Jk = Jk - shift
+        if skip is not None:
+            Jk, dJk = np.where(skip, 0.0, Jk), np.where(skip, 0.0, dJk)
+        return fT + Jk.sum(axis=1), gT + dJk
+
+    def k_relaxed_h(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+        """:meth:`k_relaxed` with the Hessian (M, N, N) by complex step (one batched call:
+        the N perturbed schedules of every UAV are passed as separate UAV rows)."""
+        M, N = k.shape
+        rep = lambda a: None if a is None else np.repeat(a, N, axis=0)  # noqa: E731
+        kc = np.repeat(k.astype(complex), N, axis=0)  # (M N, N)
+        kc[np.arange(M * N), np.tile(np.arange(N), M)] += 1j * CSTEP
+        big = _Repeated(self, N)
+        fc, gc = FleetObjective.k_relaxed(
+            big,
+            np.repeat(np.asarray(Ws), N, axis=0),
+            kc,
+            rep(kl),
+            rep(kh),
+            rep(skip),
+            rep(shift),
+            rep(chords),
+        )
+        H = (gc.imag / CSTEP).reshape(M, N, N)
+        H = 0.5 * (H + H.transpose(0, 2, 1))
+        f = fc.real.reshape(M, N)[:, 0].copy()
+        g = gc.real.reshape(M, N, N)[:, 0].copy()
+        return f, g, H
+
     def f_int(self, Ws, ks, uavs=None):
         """Exact ``f`` of integer schedules ``ks`` (U, B, N); ``k = 0`` is a skip."""
         ks = np.asarray(ks, dtype=float)
         skip = ks == 0
         return self.forward(Ws, ks**2, skip if skip.any() else None, uavs=uavs)[0]
+
+
+class _Repeated(FleetObjective):
+    """The objective with every UAV repeated ``r`` times (rows ``i r .. i r + r - 1``)."""
+
+    def __init__(self, base: FleetObjective, r: int):  # noqa: D107 - a view, no validation
+        self.M, self.N = base.M * r, base.N
+        self.A, self.ik, self.jf = base.A, base.ik, base.jf
+        for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
+            setattr(self, name, np.repeat(getattr(base, name), r, axis=0))

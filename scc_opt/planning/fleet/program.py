@@ -15,25 +15,26 @@ design.md, section "Fleet". With ``M`` UAVs, horizon ``N``, the flat vector
 Coupling` rows, one per slot, and the generic
 :func:`~scc_opt.planning.sensing.branch_bound.branch_and_bound` searches the flat vector.
 
-Relaxation of a node ``k in [k_l, k_h]`` (Lagrangian decomposition). On a coordinate
-with ``k_l = 0`` (a skip still possible) the box is ``[1, k_h]``, ``J`` is lowered by the
-constant ``c = max(0, max_{[1, k_h]} J)`` (so it is below both ``J`` and the skip's 0)
-and its budget use by ``k_l``; the trace part is a lower bound of the skip's by
-monotonicity. Each budget row enters by its secant in ``s``
-(:func:`~scc_opt.planning.sensing.newton.budget_secant`, per slot):
-``sum_i c_{i,tau} s_{i,tau} <= r_tau``. For multipliers ``mu >= 0`` (N,)
+Relaxation of a node ``k in [k_l, k_h]``, in ``k``: the trace part ``T_i`` of ``f_i`` is
+convex and non-increasing in ``s``, and ``q(k) = (k_l + k_h) k - k_l k_h >= k^2`` on the
+box, so
 
 .. math::
 
-    q(\mu) = \sum_i \underline{\min}_{s_i \in X_i} \big[f_i(s_i) + (\mu \circ c_i)^\top s_i
-    \big] - \mu^\top r
+    \tilde f_i(k) = T_i(q(k)) + \sum_\tau \tilde J_{i,\tau}(k_\tau) \le f_i(k^2),
 
-is a certified lower bound for *any* ``mu >= 0`` when each inner minimum is replaced by
-its convexity certificate (:func:`~scc_opt.planning.sensing.certificate.
-linear_lower_bound`): the inner problems are the UAVs' box relaxations, solved by the
-projected Newton iteration with the linear term ``mu o c_i``. ``mu`` is improved by
-Newton steps on the dual (dual Hessian ``-sum_i C_i H_i^{-1} C_i`` on the free
-coordinates) with backtracking on ``q``; the best certified ``q`` is the node's bound.
+convex in ``k``, with the slot rows linear and exact (``FleetObjective.k_relaxed``; a
+coordinate with ``k_l = 0`` is relaxed on ``[1, k_h]`` with ``J`` lowered and its budget use
+by 1). Newton steps on the flat vector, each a QP (block-diagonal Hessian, box, slot rows)
+solved by DAQP. The certified bound is the Lagrangian with the QP's slot prices
+``mu >= 0``:
+
+.. math::
+
+    \tilde f(\hat k) + \min_{x \in box} (g + C^\top \mu)^\top (x - \hat k)
+    - \mu^\top (r - C \hat k) \le \min_X \tilde f,
+
+valid for any ``mu >= 0`` (weak duality and convexity) and separable over UAVs.
 """
 
 from __future__ import annotations
@@ -162,7 +163,9 @@ class FleetSensing:
             )
             gammas.append(w.gammas)
         self.obj = FleetObjective(self.scenarios, np.stack(gammas))
-        self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
+        # relative gap at which a relaxation stops: tight for the search; for "round" the
+        # relaxation only gives the start and the reported bound
+        self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol)) if integer == "exact" else 1e-7
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -196,69 +199,59 @@ class FleetSensing:
         return evaluate
 
     # ------------------------------------------------------------------ relaxation
-    def _node_data(self, kl, kh):
-        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
-        each slot's right-hand side, and the total J shift of the skip-open coordinates."""
-        M, N = self.M, self.N
-        skip_fixed = kh == 0
-        skip_open = (kl == 0) & (kh > 0)
-        klo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
-        khi = np.where(skip_fixed, 1.0, kh)
-        lo, hi = klo**2, khi**2
-        c = np.where(skip_fixed, 0.0, 1.0 / (klo + khi))
-        use0 = np.where(skip_fixed | skip_open, 0.0, klo)  # least budget use
-        const = use0 - c * lo  # budget use >= const + c s on the node
-        r = self.budget - const.reshape(M, N).sum(axis=0)
-        shift = 0.0
-        if skip_open.any():
-            jl = self.obj.J(lo.reshape(M, 1, N))[:, 0].reshape(-1)
-            jh = self.obj.J(hi.reshape(M, 1, N))[:, 0].reshape(-1)
-            shift = float(np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0).sum())
-        return lo, hi, skip_fixed, c, r, shift
-
     def relax(self, Ws, kl, kh, s0=None, mu0=None):
         """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
-        seconds)``; ``s`` (M N,) with 0 on skipped coordinates (module docstring)."""
+        seconds)``: the relaxation in ``k`` (module docstring), ``s = k^2`` of its point
+        (0 on skipped coordinates)."""
         t0 = time.perf_counter()
-        M, N = self.M, self.N
+        M, N, b = self.M, self.N, float(self.budget)
         n = M * N
-        lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
-        least = (np.where(skip_fixed | (kl == 0), 0.0, np.maximum(kl, 1.0))).reshape(M, N)
-        if np.any(least.sum(axis=0) > self.budget + 1e-9 * max(1.0, self.budget)):
-            return np.where(skip_fixed, 0.0, lo), math.inf, "infeasible", 0.0
-        # a slot with no room left pins its coordinates at their lower ends (c > 0): fix
-        # them, so that the QP never sees a row that is active with all its bounds
-        room = (r - (self.coupling.rows * c[None, :]) @ lo) <= 1e-12 * max(1.0, self.budget)
-        if room.any():
-            pin = np.tile(room, M) & (c > 0)
-            hi = np.where(pin, lo, hi)
+        skip_fixed = kh == 0
+        zero = kl == 0  # the skip is in the node: budget use relaxed to k - 1 >= 0
+        lo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
+        hi = np.where(skip_fixed, 1.0, kh)
+        least = np.where(zero, 0.0, lo).reshape(M, N).sum(axis=0)
+        if np.any(least > b + 1e-9 * max(1.0, b)):
+            return np.where(skip_fixed, 0.0, lo**2), math.inf, "infeasible", 0.0
+        rhs = b + zero.reshape(M, N).sum(axis=0)  # sum_i k_{i,tau} <= rhs_tau
+        # a slot with no room left pins its coordinates at their lower ends: fixed, so that
+        # the QP never sees a row that is active together with all its bounds
+        full = rhs - lo.reshape(M, N).sum(axis=0) <= 1e-12 * max(1.0, b)
+        if full.any():
+            hi = np.where(np.tile(full, M), lo, hi)
+        Kl, Kh = lo.reshape(M, N), hi.reshape(M, N)
+        skip_open = (zero & ~skip_fixed).reshape(M, N)
+        shift = None
+        if skip_open.any():
+            jl = self.obj.J((Kl**2)[:, None, :])[:, 0]
+            jh = self.obj.J((Kh**2)[:, None, :])[:, 0]
+            shift = np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0)
+        chords = ((Kh - Kl) == 1) & ~zero.reshape(M, N)
         sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
-        sep = self.obj.chords(kl.reshape(M, N), kh.reshape(M, N))
-        # the slot rows over the flat vector: sum_i c_{i,tau} s_{i,tau} <= r_tau
-        Crow = self.coupling.rows * c[None, :]
+        Crow = self.coupling.rows
         if s0 is None:
             s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
-        s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
-        over = Crow @ (s - lo)
-        room = r - Crow @ lo
+        k = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
+        over = Crow @ (k - lo)
+        room = rhs - Crow @ lo
         if np.any(over > room):  # pull toward lo until every slot row holds
             theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
-            s = lo + max(0.0, theta) * (s - lo)
+            k = lo + max(0.0, theta) * (k - lo)
         fixed = hi <= lo
         blocks = np.arange(n).reshape(M, N)
 
-        def evaluate(svec, hess):
-            S2 = svec.reshape(M, N)
+        def evaluate(kvec, hess):
+            k2 = kvec.reshape(M, N)
             if not hess:
-                sk1 = None if sk is None else sk[:, None, :]
-                return float(self.obj.forward(Ws, S2[:, None, :], sk1, sep)[0].sum()), None, None
-            f, g, Hb = self.obj.fgh(Ws, S2, sk, sep)
+                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords)
+                return float(f.sum()), None, None
+            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords)
             H = np.zeros((n, n))
             for i in range(M):
                 H[np.ix_(blocks[i], blocks[i])] = Hb[i]
             H[fixed, :] = 0.0
             H[:, fixed] = 0.0
-            return float(f.sum()), g.reshape(-1), H
+            return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), H
 
         mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
         best_lb = -math.inf
@@ -266,18 +259,16 @@ class FleetSensing:
         bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
         status = "optimal"
         for _ in range(60):
-            f, g, H = evaluate(s, True)
-            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu)
-            best_lb = max(best_lb, lb)
+            f, g, H = evaluate(k, True)
+            best_lb = max(best_lb, self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu))
             if f - best_lb <= self._rtol * (1.0 + abs(f)):
                 break
             Hq = H.copy()
             Hq[fixed, fixed] = 1.0
-            g = np.where(fixed, 0.0, g)
             Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
-            # s is feasible (kept so by the line search): clip rounding below zero
-            bu = np.concatenate([hi - s, np.maximum(r - Crow @ s, 0.0)])
-            bl[:n] = lo - s
+            # k is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - k, np.maximum(rhs - Crow @ k, 0.0)])
+            bl[:n] = lo - k
             bu[:n][fixed] = 0.0
             bl[:n][fixed] = 0.0
             d, lam, ok = self._qp(Hq, g, A, bu, bl)
@@ -285,7 +276,7 @@ class FleetSensing:
                 status = "qp_failed"
                 break
             mu_qp = np.maximum(lam[n:], 0.0)
-            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu_qp)
+            lb = self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu_qp)
             if lb > best_lb:
                 best_lb, mu = lb, mu_qp
             pred = float(g @ d)
@@ -293,17 +284,15 @@ class FleetSensing:
                 break
             t = 1.0
             for _ls in range(30):
-                st = np.clip(s + t * d, lo, hi)
-                ft = evaluate(st, False)[0]
-                if ft <= f + 1e-4 * t * pred:
+                kt = np.clip(k + t * d, lo, hi)
+                if evaluate(kt, False)[0] <= f + 1e-4 * t * pred:
                     break
                 t *= 0.5
             else:
                 break
-            s = st
+            k = kt
         self._mu = mu
-        out_s = np.where(skip_fixed, 0.0, s)
-        return out_s, best_lb - shift, status, time.perf_counter() - t0
+        return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
 
     @staticmethod
     def _lagrangian_bound(f, g, s, lo, hi, Crow, r, mu) -> float:
