@@ -53,6 +53,10 @@ _EXPORTS = {
     "SensingResult": "planning.sensing",
     "Run": "simulation",
     "simulate": "simulation",
+    "Fleet": "fleet",
+    "load_fleet": "fleet",
+    "FleetRun": "fleet_simulation",
+    "simulate_fleet": "fleet_simulation",
 }
 
 __all__ = [
@@ -91,6 +95,10 @@ __all__ = [
     "simulate",
     "summarize",
     "update",
+    "Fleet",
+    "FleetRun",
+    "load_fleet",
+    "simulate_fleet",
 ]
 
 
@@ -111,6 +119,8 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from .errors import ConfigError
     from .experiments import Experiment, load_experiment, run_experiment, summarize
+    from .fleet import Fleet, load_fleet
+    from .fleet_simulation import FleetRun, simulate_fleet
     from .inference import Belief, free_energy, gaussian_vfe, predict, update
     from .model import Dynamics, GoalPrior, Scenario, SensingModel, Trajectory, load_scenario
     from .planning import (

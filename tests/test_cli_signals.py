@@ -37,6 +37,8 @@ def test_public_names_are_unchanged_and_resolve():
         "SensingOptions",
         # added with user planner plugins
         "PlannerOptions",
+        # added with fleets
+        "Fleet", "FleetRun", "load_fleet", "simulate_fleet",
     }  # fmt: skip
     assert set(scc_opt.__all__) == expected and len(scc_opt.__all__) == len(expected)
     from scc_opt import inference, model, simulation

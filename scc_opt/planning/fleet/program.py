@@ -173,6 +173,7 @@ class FleetSensing:
     def reset(self) -> None:
         """Forget the warm starts (the last slot prices, relaxed point and schedule)."""
         self._mu = np.zeros(self.N)
+        self._mu_s = np.zeros(self.N)
         self._prev = None
         self._prev_s = None
 
@@ -201,8 +202,22 @@ class FleetSensing:
     # ------------------------------------------------------------------ relaxation
     def relax(self, Ws, kl, kh, s0=None, mu0=None):
         """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
-        seconds)``: the relaxation in ``k`` (module docstring), ``s = k^2`` of its point
-        (0 on skipped coordinates)."""
+        seconds)``: the larger of the two relaxations' bounds (in ``k``, module docstring,
+        and in ``s``); ``s`` the point of the one in ``k`` (0 on skipped coordinates).
+        When the point in ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it
+        is the continuous optimum, and the relaxation in ``k`` is skipped."""
+        s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
+        if not math.isfinite(lb_s):
+            return s_s, lb_s, st_s, dt_s
+        use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
+        if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
+            return s_s, lb_s, st_s, dt_s
+        s_k, lb_k, st_k, dt_k = self._relax_k(Ws, kl, kh, s0, mu0)
+        return s_k, max(lb_s, lb_k), st_k, dt_s + dt_k
+
+    def _relax_k(self, Ws, kl, kh, s0=None, mu0=None):
+        """The relaxation in ``k`` (module docstring) -> ``(s, bound, status, seconds)``,
+        ``s = k^2`` of its point (0 on skipped coordinates)."""
         t0 = time.perf_counter()
         M, N, b = self.M, self.N, float(self.budget)
         n = M * N
@@ -293,6 +308,116 @@ class FleetSensing:
             k = kt
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
+
+    def _node_data(self, kl, kh):
+        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
+        each slot's right-hand side, and the total J shift of the skip-open coordinates."""
+        M, N = self.M, self.N
+        skip_fixed = kh == 0
+        skip_open = (kl == 0) & (kh > 0)
+        klo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
+        khi = np.where(skip_fixed, 1.0, kh)
+        lo, hi = klo**2, khi**2
+        c = np.where(skip_fixed, 0.0, 1.0 / (klo + khi))
+        use0 = np.where(skip_fixed | skip_open, 0.0, klo)  # least budget use
+        const = use0 - c * lo  # budget use >= const + c s on the node
+        r = self.budget - const.reshape(M, N).sum(axis=0)
+        shift = 0.0
+        if skip_open.any():
+            jl = self.obj.J(lo.reshape(M, 1, N))[:, 0].reshape(-1)
+            jh = self.obj.J(hi.reshape(M, 1, N))[:, 0].reshape(-1)
+            shift = float(np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0).sum())
+        return lo, hi, skip_fixed, c, r, shift
+
+    def _relax_s(self, Ws, kl, kh, s0=None, mu0=None):
+        """The relaxation in ``s`` (design.md, "Fleet"): ``J`` exact, the slot rows by the
+        secant of ``sqrt``; same return values as :meth:`_relax_k`. Exact for the
+        continuous program when its point meets the true slot rows."""
+        t0 = time.perf_counter()
+        M, N = self.M, self.N
+        n = M * N
+        lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
+        least = (np.where(skip_fixed | (kl == 0), 0.0, np.maximum(kl, 1.0))).reshape(M, N)
+        if np.any(least.sum(axis=0) > self.budget + 1e-9 * max(1.0, self.budget)):
+            return np.where(skip_fixed, 0.0, lo), math.inf, "infeasible", 0.0
+        # a slot with no room left pins its coordinates at their lower ends (c > 0): fix
+        # them, so that the QP never sees a row that is active with all its bounds
+        room = (r - (self.coupling.rows * c[None, :]) @ lo) <= 1e-12 * max(1.0, self.budget)
+        if room.any():
+            pin = np.tile(room, M) & (c > 0)
+            hi = np.where(pin, lo, hi)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        sep = self.obj.chords(kl.reshape(M, N), kh.reshape(M, N))
+        # the slot rows over the flat vector: sum_i c_{i,tau} s_{i,tau} <= r_tau
+        Crow = self.coupling.rows * c[None, :]
+        if s0 is None:
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
+        s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
+        over = Crow @ (s - lo)
+        room = r - Crow @ lo
+        if np.any(over > room):  # pull toward lo until every slot row holds
+            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
+            s = lo + max(0.0, theta) * (s - lo)
+        fixed = hi <= lo
+        blocks = np.arange(n).reshape(M, N)
+
+        def evaluate(svec, hess):
+            S2 = svec.reshape(M, N)
+            if not hess:
+                sk1 = None if sk is None else sk[:, None, :]
+                return float(self.obj.forward(Ws, S2[:, None, :], sk1, sep)[0].sum()), None, None
+            f, g, Hb = self.obj.fgh(Ws, S2, sk, sep)
+            H = np.zeros((n, n))
+            for i in range(M):
+                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
+            H[fixed, :] = 0.0
+            H[:, fixed] = 0.0
+            return float(f.sum()), g.reshape(-1), H
+
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        best_lb = -math.inf
+        A = np.vstack([np.eye(n), Crow])
+        bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
+        status = "optimal"
+        for _ in range(60):
+            f, g, H = evaluate(s, True)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu)
+            best_lb = max(best_lb, lb)
+            if f - best_lb <= self._rtol * (1.0 + abs(f)):
+                break
+            Hq = H.copy()
+            Hq[fixed, fixed] = 1.0
+            g = np.where(fixed, 0.0, g)
+            Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
+            # s is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - s, np.maximum(r - Crow @ s, 0.0)])
+            bl[:n] = lo - s
+            bu[:n][fixed] = 0.0
+            bl[:n][fixed] = 0.0
+            d, lam, ok = self._qp(Hq, g, A, bu, bl)
+            if not ok:
+                status = "qp_failed"
+                break
+            mu_qp = np.maximum(lam[n:], 0.0)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu_qp)
+            if lb > best_lb:
+                best_lb, mu = lb, mu_qp
+            pred = float(g @ d)
+            if pred > -1e-15 * (1.0 + abs(f)):
+                break
+            t = 1.0
+            for _ls in range(30):
+                st = np.clip(s + t * d, lo, hi)
+                ft = evaluate(st, False)[0]
+                if ft <= f + 1e-4 * t * pred:
+                    break
+                t *= 0.5
+            else:
+                break
+            s = st
+        self._mu_s = mu
+        out_s = np.where(skip_fixed, 0.0, s)
+        return out_s, best_lb - shift, status, time.perf_counter() - t0
 
     @staticmethod
     def _lagrangian_bound(f, g, s, lo, hi, Crow, r, mu) -> float:
@@ -415,7 +540,10 @@ class FleetSensing:
         if self._prev_s is not None:
             p2 = self._prev_s.reshape(self.M, self.N)
             s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
-        s_root, root_lb, _, solve_time = self.relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
+        # "round" takes the relaxation in k alone (its point starts the rounding, its bound
+        # is the reported one); "exact" the larger of both bounds at every node
+        relax = self.relax if self.integer == "exact" else self._relax_k
+        s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
         evaluate = self._evaluator(Ws)
         # incumbents: the rounded relaxation, and the last plan shifted by one slot
