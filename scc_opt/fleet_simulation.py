@@ -8,7 +8,9 @@ design.md, section "Fleet". Per slot ``t = 0 .. T-1`` with the UAVs' posteriors
 2. for each UAV ``i``: ``x_{i,t+1} = A x_{i,t} + B u_{i,t} + w_{i,t}``, add
    ``J_c(x_{i,t+1}, u_{i,t})``; if ``k_{i,t+1} >= 1``: measure ``y = C x + v``,
    ``v ~ N(0, R_i(k))``, add ``J_s(k)``, Kalman update; if ``k_{i,t+1} = 0`` (a skip):
-   no measurement, no sensing cost, the posterior is the prediction.
+   no measurement, no sensing cost, the posterior is the prediction. A UAV whose sensing
+   model's ``R`` takes a state (a position-dependent channel, ``R(k, x)``) is measured with
+   ``R(k, m_pred)`` at its predicted mean, and ``J_s = alpha k^2 + beta log det R``.
 
 Random streams: ``SeedSequence(seed).spawn(3 M)``; UAV ``i`` takes children ``3i, 3i+1,
 3i+2`` as its ``(process, measurement, planner)`` streams, drawn up front as in
@@ -29,6 +31,7 @@ import numpy as np
 from .errors import ConfigError, SimulationError
 from .fleet import Fleet
 from .inference import Belief, predict, update
+from .planning.fleet.planners import position_dependent
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
 __all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]
@@ -197,6 +200,9 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
     Qg = [np.asarray(sc.goal.Q_goal) for sc in uavs]
     Rg = [np.asarray(sc.goal.R_goal) for sc in uavs]
     per_k: list[dict] = [{} for _ in range(M)]
+    # a position-dependent channel (SensingModel.R(k, x)) is evaluated at the predicted
+    # mean every slot; a constant one once per k value
+    varying = [position_dependent(sc.sensing) for sc in uavs]
     for i, sc in enumerate(uavs):
         x[0, i], means[0, i], covs[0, i] = sc.x0, sc.x0, sc.W0
 
@@ -240,13 +246,18 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
             if k == 0:  # not measured in this slot
                 means[t + 1, i], covs[t + 1, i] = m_pred, W_pred
             else:
-                if k not in per_k[i]:
-                    per_k[i][k] = (
-                        float(sc.sensing_cost(k)),
-                        sc.sensing.R(k),
-                        sc.sensing.R_chol_diag(k),
-                    )
-                js_k, R_k, r_std = per_k[i][k]
+                if varying[i]:  # R(k, x) at the predicted mean: J_s from that R
+                    R_k = np.asarray(sc.sensing.R(k, m_pred), dtype=float)
+                    r_std = np.sqrt(np.diag(R_k))
+                    js_k = float(sc.goal.alpha * k**2 + sc.goal.beta * np.log(np.linalg.det(R_k)))
+                else:
+                    if k not in per_k[i]:
+                        per_k[i][k] = (
+                            float(sc.sensing_cost(k)),
+                            sc.sensing.R(k),
+                            sc.sensing.R_chol_diag(k),
+                        )
+                    js_k, R_k, r_std = per_k[i][k]
                 js[t, i] = js_k
                 ys[t, i] = C @ x[t + 1, i] + r_std * e[i][t]
                 try:

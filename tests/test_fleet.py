@@ -234,3 +234,37 @@ def test_a_fleet_planner_needs_a_fleet():
     with pytest.raises(ConfigError, match="field 'control'"):
         so.load_planner("fleet-equal", load_fleet("fleet-4"), control="fleet-paper")
     assert isinstance(load_fleet("fleet-4"), Fleet)
+
+
+# -- a position-dependent channel (a SensingModel whose R takes the state) ------------------
+
+
+class _RangeSensing(so.SensingModel):
+    """Ranging variance growing with the square of the range (reference 100 m)."""
+
+    def R(self, k, x=None):
+        R = super().R(k)
+        if x is not None:
+            R = R.copy()
+            R[0, 0] *= (float(x[0]) / 100.0) ** 2
+        return R
+
+
+def test_a_position_dependent_channel_is_read_along_the_trajectory():
+    import dataclasses
+
+    base = dataclasses.replace(so.Scenario.paper(), sensing=_RangeSensing())
+    far = {"name": "far", "rho_offset": 200.0, "x0": [200.0, 0.0, 5.0, 0.1]}
+    fl = Fleet("chan", base, ({"name": "near"}, far), slot_budget=40)
+    p = so.load_planner("fleet-coupled", fl, control="efe-n5")
+    run = simulate_fleet(fl, p, seed=2, steps=6)
+    a = p.program.obj.a  # (M, N): 1 / R(1, mu_tau)_kk along each UAV's planned mean
+    assert a.shape == (2, 5) and np.all(a[1] < 0.3 * a[0])  # 200 m: a quarter of 100 m's
+    # the simulation measured with R(k, predicted mean): J_s from that R
+    sc = fl.uavs[1]
+    d = sc.dynamics
+    m_pred = d.A @ run.means[0, 1] + d.B @ run.u[0, 1]
+    R = sc.sensing.R(int(run.k[0, 1]), m_pred)
+    want = sc.goal.alpha * run.k[0, 1] ** 2 + sc.goal.beta * np.log(np.linalg.det(R))
+    assert run.sensing_costs[0, 1] == pytest.approx(want, rel=1e-12)
+    assert np.all(run.k.sum(axis=1) <= 40)

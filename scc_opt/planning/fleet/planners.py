@@ -37,6 +37,7 @@ __all__ = [
     "FleetCoupled",
     "FLEET_TYPES",
     "is_fleet_type",
+    "position_dependent",
 ]
 
 
@@ -220,7 +221,7 @@ class FleetCoupledOptions(FleetOptions):
         s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
 
 
-def _position_dependent(sensing) -> bool:
+def position_dependent(sensing) -> bool:
     """Whether ``sensing.R`` takes a state (a position-dependent channel)."""
     try:
         return len(inspect.signature(sensing.R).parameters) >= 2
@@ -260,7 +261,7 @@ class FleetCoupled(FleetPlanner):
             time_limit_s=o.time_limit_s,
             tol=o.sensing_tol,
         )
-        self._varying = [_position_dependent(sc.sensing) for sc in fleet.uavs]
+        self._varying = [position_dependent(sc.sensing) for sc in fleet.uavs]
 
     def reset(self, rngs=None):
         super().reset(rngs)
