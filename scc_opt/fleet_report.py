@@ -118,6 +118,7 @@ def fleet_figures(out: Path, exp, summary: dict, results: list[dict]) -> list[st
             ax.bar(xs, tot, width, label=f"{r['planner']} ({_p(r['params'])})")
         ax.set_xticks(np.arange(len(uavs)) + 0.4 - width / 2, uavs)
         ax.set_ylabel("total cost per UAV (mean over seeds)")
+        ax.set_yscale("symlog", linthresh=1e3)  # UAVs' costs can differ by orders
         ax.axhline(0, color="k", lw=0.5)
         ax.legend(fontsize=6)
         fig.tight_layout()
