@@ -65,6 +65,7 @@ OUTPUT_NAMES = (
     "horizon.png",
     "channel_map.png",
     "k_zones.png",
+    "uav_costs.png",
 )
 _MAX_MARKER_BYTES = 1 << 20
 _FIELD = "--out"

@@ -1,0 +1,286 @@
+r"""The UAVs' coupled sensing objectives, batched over UAVs and schedules, with skips.
+
+design.md, section "Fleet". For UAV ``i`` (its ``Q_i``, LQG weights ``Gamma_{i,tau}``,
+information coefficients ``a_{i,tau}``, covariance ``W_i``) and a schedule ``s_i`` (N,)
+the objective is that of :class:`~scc_opt.planning.sensing.information.
+CovarianceObjective`, with one more case: a slot with ``k = 0`` is *skipped* (no
+measurement at all, neither range nor angle), so ``P_tau = M_tau`` and ``J = 0`` there:
+
+.. math::
+
+    P_{i,\tau} = \begin{cases} M_{i,\tau} & \text{skipped} \
+    M_{i,\tau} - M_{i,\tau} C^\top (C M_{i,\tau} C^\top + R_i(s_{i,\tau}))^{-1} C M_{i,\tau}
+    & \text{else} \end{cases}, \qquad
+    f_i(s_i) = \sum_\tau \operatorname{tr}(\Gamma_{i,\tau} P_{i,\tau})
+    + [\text{not skipped}]\, J_i(s_{i,\tau}).
+
+A skip is less information than any measurement, so by the monotonicity of the Riccati
+recursion the trace part with slot ``tau`` skipped is at least the trace part with any
+``s_tau``: this is what makes the fleet relaxation valid on ``k in {0} u [1, k_h]``
+(:mod:`.program`). Every evaluation is one batched recursion over all the UAVs asked for
+and all their schedules: ``S`` has shape (U, B, N) for U UAVs and B schedules each (the
+4x4 algebra of small batches is dominated by numpy's per-call cost, so one call for the
+fleet instead of one per UAV is what makes the fleet program fast).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import ConfigError
+from ...model import NX
+from ..sensing.information import CSTEP
+
+__all__ = ["FleetObjective", "SepTerms"]
+
+
+class SepTerms:
+    """Chords of ``J`` on one-step-wide intervals for U UAVs: ``mask``, ``slope``,
+    ``icpt`` of shape (U, N); on masked coordinates ``J`` is replaced by
+    ``icpt + slope * s`` (design.md, "Branch and bound")."""
+
+    def __init__(self, mask, slope, icpt):
+        self.mask, self.slope, self.icpt = mask, slope, icpt
+
+
+class FleetObjective:
+    r"""``f_i``, gradients and Hessians of every UAV (module docstring).
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario, (M,)
+        Same ``A`` (the fleet's ``dt``) and measurement structure.
+    gammas : ndarray, shape (M, N, 4, 4)
+        The UAVs' LQG weights.
+    """
+
+    def __init__(self, scenarios, gammas):
+        self.scenarios = tuple(scenarios)
+        self.M = len(self.scenarios)
+        self.N = int(gammas.shape[1])
+        self.A = np.array(self.scenarios[0].dynamics.A)
+        self.Q = np.stack([np.array(sc.dynamics.Q) for sc in self.scenarios])
+        self.gammas = np.asarray(gammas, dtype=float)
+        ms = [sc.sensing.measurement_structure() for sc in self.scenarios]
+        C = np.asarray(ms[0].C)
+        if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
+            raise ConfigError("the fleet program needs each measurement to read one state", "C")
+        self.ik = int(np.argmax(C[ms[0].k_row]))
+        self.jf = int(np.argmax(C[ms[0].fixed_row]))
+        self.sigma_f2 = np.array([float(m.fixed_variance) for m in ms])
+        self.alpha = np.array([float(sc.goal.alpha) for sc in self.scenarios])
+        self.beta = np.array([float(sc.goal.beta) for sc in self.scenarios])
+        self.set_info_coeffs(None)
+
+    def set_info_coeffs(self, a) -> None:
+        """``a_{i,tau}``: None (every UAV's constant), or a sequence of M scalars or (N,)."""
+        rows = []
+        for i, sc in enumerate(self.scenarios):
+            ai = sc.sensing.nominal_info_coeff if a is None or a[i] is None else a[i]
+            ai = np.broadcast_to(np.asarray(ai, dtype=float), (self.N,)).copy()
+            if not np.all(np.isfinite(ai)) or np.any(ai <= 0):
+                raise ConfigError(f"expected positive numbers for UAV {i}", "info_coeff")
+            rows.append(ai)
+        self.a = np.stack(rows)  # (M, N)
+        log_s2 = np.log(self.sigma_f2)
+        self.const = self.beta[:, None] * (log_s2[:, None] - np.log(self.a))  # (M, N)
+
+    # ------------------------------------------------------------------ pieces
+    def J(self, s, uavs=None):
+        """``J_i(s)`` for ``s`` (U, ..., N) of the UAVs ``uavs`` (default all)."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        shape = (u.size,) + (1,) * (np.ndim(s) - 2) + (self.N,)
+        al = self.alpha[u].reshape((u.size,) + (1,) * (np.ndim(s) - 1))
+        be = self.beta[u].reshape(al.shape)
+        return al * s - be * np.log(s) + self.const[u].reshape(shape)
+
+    def chords(self, kl, kh) -> SepTerms | None:
+        r"""Chords of ``J`` on the coordinates whose interval is one step wide and does not
+        contain the skip; ``kl``, ``kh`` (M, N)."""
+        mask = ((kh - kl) == 1) & (kl >= 1)
+        if not mask.any():
+            return None
+        lo, hi = np.maximum(kl, 1.0) ** 2, np.maximum(kh, 1.0) ** 2
+        jl, jh = self.J(lo[:, None, :])[:, 0], self.J(hi[:, None, :])[:, 0]
+        slope = np.where(mask, (jh - jl) / np.where(mask, hi - lo, 1.0), 0.0)
+        return SepTerms(mask, slope, jl - slope * lo)
+
+    # ------------------------------------------------------------------ recursion
+    def forward(self, Ws, S, skip=None, sep: SepTerms | None = None, uavs=None, keep=False):
+        """``f`` (U, B) of schedules ``S`` (U, B, N) (real or complex) of the UAVs ``uavs``
+        (default all) from their covariances ``Ws`` (M, 4, 4); ``skip`` (U, B, N) bool or
+        None; with ``keep`` also the list of ``P_tau`` (U B, 4, 4)."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        U, B, N = S.shape
+        A, AT = self.A, self.A.T
+        ik, jf = self.ik, self.jf
+        Ssafe = S if skip is None else np.where(skip, 1.0, S)
+        terms = self.J(Ssafe, u)
+        if sep is not None:
+            sm = sep.mask[u][:, None, :]
+            terms = np.where(sm, sep.icpt[u][:, None, :] + sep.slope[u][:, None, :] * Ssafe, terms)
+        if skip is not None:
+            terms = np.where(skip, 0.0, terms)
+        f = terms.sum(axis=2).reshape(U * B)
+        R = U * B
+        Q = np.repeat(self.Q[u], B, axis=0)  # (R, 4, 4)
+        sf2 = np.repeat(self.sigma_f2[u], B)
+        gam = np.repeat(self.gammas[u], B, axis=0)  # (R, N, 4, 4)
+        rinv = (1.0 / (self.a[u][:, None, :] * Ssafe)).reshape(R, N)
+        sk = None if skip is None else skip.reshape(R, N)
+        P = np.repeat(np.asarray(Ws)[u], B, axis=0).astype(S.dtype)
+        Ps = []
+        for tau in range(N):
+            Mm = A @ P @ AT + Q
+            s11 = Mm[:, ik, ik] + rinv[:, tau]
+            s22 = Mm[:, jf, jf] + sf2
+            s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
+            det = s11 * s22 - s12 * s12
+            Sinv = np.empty((R, 2, 2), dtype=S.dtype)
+            Sinv[:, 0, 0] = s22 / det
+            Sinv[:, 1, 1] = s11 / det
+            Sinv[:, 0, 1] = Sinv[:, 1, 0] = -s12 / det
+            MC = Mm[:, :, [ik, jf]]
+            P = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
+            if sk is not None and sk[:, tau].any():
+                P = np.where(sk[:, tau, None, None], Mm, P)
+            P = 0.5 * (P + P.transpose(0, 2, 1))
+            f = f + (gam[:, tau] * P).sum(axis=(1, 2))
+            if keep:
+                Ps.append(P)
+        return f.reshape(U, B), Ps
+
+    def fg(self, Ws, S, skip=None, sep=None, uavs=None):
+        """``f`` (U, B) and ``g`` (U, B, N) (``g = 0`` on skipped slots), by reverse mode."""
+        u = np.arange(self.M) if uavs is None else np.asarray(uavs)
+        U, B, N = S.shape
+        f, Ps = self.forward(Ws, S, skip, sep, u, keep=True)
+        A, AT = self.A, self.A.T
+        ik, jf = self.ik, self.jf
+        R = U * B
+        Sf = S.reshape(R, N)
+        a = np.repeat(self.a[u], B, axis=0)  # (R, N)
+        sf2 = np.repeat(self.sigma_f2[u], B)
+        gam = np.repeat(self.gammas[u], B, axis=0)
+        sk = None if skip is None else skip.reshape(R, N)
+        g = np.zeros((R, N), dtype=S.dtype)
+        Pbar = np.zeros((R, NX, NX), dtype=S.dtype)
+        eye = np.eye(NX)
+        for tau in range(N - 1, -1, -1):
+            Pbar = Pbar + gam[:, tau]
+            P = Ps[tau]
+            p1 = P[:, :, ik]
+            g[:, tau] = -a[:, tau] * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
+            if tau == 0:
+                break
+            T = np.broadcast_to(eye, (R, NX, NX)).astype(S.dtype)
+            T[:, :, ik] -= p1 * (a[:, tau] * Sf[:, tau])[:, None]
+            T[:, :, jf] -= P[:, :, jf] / sf2[:, None]
+            if sk is not None and sk[:, tau].any():
+                T = np.where(sk[:, tau, None, None], eye, T)
+            Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
+        g = g.reshape(U, B, N)
+        Ssafe = S if skip is None else np.where(skip, 1.0, S)
+        dJ = self.alpha[u][:, None, None] - self.beta[u][:, None, None] / Ssafe
+        if sep is not None:
+            dJ = np.where(sep.mask[u][:, None, :], sep.slope[u][:, None, :], dJ)
+        g = g + dJ
+        if skip is not None:
+            g = np.where(skip, 0.0, g)
+        return f, g
+
+    def fgh(self, Ws, s, skip=None, sep=None):
+        """Every UAV's ``f`` (M,), ``g`` (M, N) and Hessian (M, N, N) at ``s`` (M, N), by
+        complex-step differentiation of the gradient (one batched call)."""
+        N = self.N
+        Sc = np.repeat(s.astype(complex)[:, None, :], N, axis=1)  # (M, N, N)
+        Sc[:, np.arange(N), np.arange(N)] += 1j * CSTEP
+        sk = None if skip is None else np.repeat(skip[:, None, :], N, axis=1)
+        f, g = self.fg(Ws, Sc, sk, sep)
+        H = g.imag / CSTEP  # H[i, j, :] = d g_i / d s_j
+        H = 0.5 * (H + H.transpose(0, 2, 1))
+        return f.real[:, 0].copy(), g.real[:, 0].copy(), H
+
+    # ------------------------------------------------------------------ k coordinates
+    def k_relaxed(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+        r"""The relaxation in ``k`` on the box ``[kl, kh]`` (design.md, "Fleet"): every
+        argument (M, N), ``k`` real or complex (B = 1 schedule per UAV). Returns ``f`` (M,)
+        and ``g`` (M, N) of
+
+        .. math::
+
+            \tilde f_i(k) = T_i(q(k)) + \sum_\tau \tilde J_{i,\tau}(k_\tau), \qquad
+            q(k) = (k_l + k_h) k - k_l k_h \ge k^2,
+
+        ``T_i`` the trace part (non-increasing in ``s``, convex), ``\tilde J`` the sensing
+        cost ``J(k^2)`` (convex in ``k``) minus ``shift`` (M, N), or on ``chords`` (a mask
+        (M, N)) its chord in ``k`` through ``k_l`` and ``k_h``; skipped slots contribute
+        neither. ``\tilde f_i \le f_i`` at every integer point of the box and is convex.
+        """
+        w = kl + kh
+        q = w * k - kl * kh
+        Sq = q[:, None, :]
+        sk = None if skip is None else skip[:, None, :]
+        f, g = self.fg(Ws, Sq, sk)
+        qs = q if skip is None else np.where(skip, 1.0, q)
+        Jq = self.J(qs[:, None, :])[:, 0]
+        dJq = self.alpha[:, None] - self.beta[:, None] / qs
+        if skip is not None:
+            Jq, dJq = np.where(skip, 0.0, Jq), np.where(skip, 0.0, dJq)
+        fT = f[:, 0] - Jq.sum(axis=1)
+        gT = (g[:, 0] - dJq) * w
+        ks = k if skip is None else np.where(skip, 1.0, k)
+        Jk = self.J((ks**2)[:, None, :])[:, 0]
+        dJk = (self.alpha[:, None] - self.beta[:, None] / ks**2) * 2 * ks
+        if chords is not None and chords.any():
+            lo2, hi2 = np.maximum(kl, 1.0), np.maximum(kh, 1.0)
+            jl = self.J((lo2**2)[:, None, :])[:, 0]
+            jh = self.J((hi2**2)[:, None, :])[:, 0]
+            slope = np.where(chords, (jh - jl) / np.where(chords, hi2 - lo2, 1.0), 0.0)
+            Jk = np.where(chords, jl + slope * (ks - lo2), Jk)
+            dJk = np.where(chords, slope, dJk)
+        if shift is not None:
+            Jk = Jk - shift
+        if skip is not None:
+            Jk, dJk = np.where(skip, 0.0, Jk), np.where(skip, 0.0, dJk)
+        return fT + Jk.sum(axis=1), gT + dJk
+
+    def k_relaxed_h(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+        """:meth:`k_relaxed` with the Hessian (M, N, N) by complex step (one batched call:
+        the N perturbed schedules of every UAV are passed as separate UAV rows)."""
+        M, N = k.shape
+        rep = lambda a: None if a is None else np.repeat(a, N, axis=0)  # noqa: E731
+        kc = np.repeat(k.astype(complex), N, axis=0)  # (M N, N)
+        kc[np.arange(M * N), np.tile(np.arange(N), M)] += 1j * CSTEP
+        big = _Repeated(self, N)
+        fc, gc = FleetObjective.k_relaxed(
+            big,
+            np.repeat(np.asarray(Ws), N, axis=0),
+            kc,
+            rep(kl),
+            rep(kh),
+            rep(skip),
+            rep(shift),
+            rep(chords),
+        )
+        H = (gc.imag / CSTEP).reshape(M, N, N)
+        H = 0.5 * (H + H.transpose(0, 2, 1))
+        f = fc.real.reshape(M, N)[:, 0].copy()
+        g = gc.real.reshape(M, N, N)[:, 0].copy()
+        return f, g, H
+
+    def f_int(self, Ws, ks, uavs=None):
+        """Exact ``f`` of integer schedules ``ks`` (U, B, N); ``k = 0`` is a skip."""
+        ks = np.asarray(ks, dtype=float)
+        skip = ks == 0
+        return self.forward(Ws, ks**2, skip if skip.any() else None, uavs=uavs)[0]
+
+
+class _Repeated(FleetObjective):
+    """The objective with every UAV repeated ``r`` times (rows ``i r .. i r + r - 1``)."""
+
+    def __init__(self, base: FleetObjective, r: int):  # noqa: D107 - a view, no validation
+        self.M, self.N = base.M * r, base.N
+        self.A, self.ik, self.jf = base.A, base.ik, base.jf
+        for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
+            setattr(self, name, np.repeat(getattr(base, name), r, axis=0))

@@ -1,0 +1,597 @@
+r"""The fleet's coupled sensing program: every UAV's schedule as one flat integer vector.
+
+design.md, section "Fleet". With ``M`` UAVs, horizon ``N``, the flat vector
+``k = (k_{1,1..N}, .., k_{M,1..N})`` (index ``i N + tau``) and ``s = k^2``:
+
+.. math::
+
+    \min_k \sum_{i=1}^M f_i(s_i) \quad\text{s.t.}\quad
+    \sum_i k_{i,\tau} \le b \ (\tau = 1..N), \qquad
+    k_{i,\tau} \in \{1..K\} \ (\text{or } \{0..K\} \text{ with allow\_skip}),
+
+``f_i`` the coupled sensing objective of UAV ``i`` (its own ``A, Q``, LQG weights
+``Gamma_{i,tau}``, covariance ``W_i`` and ``a_{i,tau}``; ``k = 0`` a skip,
+:mod:`.objective`). The budget rows are :class:`~scc_opt.planning.sensing.coupling.
+Coupling` rows, one per slot, and the generic
+:func:`~scc_opt.planning.sensing.branch_bound.branch_and_bound` searches the flat vector.
+
+Relaxation of a node ``k in [k_l, k_h]``, in ``k``: the trace part ``T_i`` of ``f_i`` is
+convex and non-increasing in ``s``, and ``q(k) = (k_l + k_h) k - k_l k_h >= k^2`` on the
+box, so
+
+.. math::
+
+    \tilde f_i(k) = T_i(q(k)) + \sum_\tau \tilde J_{i,\tau}(k_\tau) \le f_i(k^2),
+
+convex in ``k``, with the slot rows linear and exact (``FleetObjective.k_relaxed``; a
+coordinate with ``k_l = 0`` is relaxed on ``[1, k_h]`` with ``J`` lowered and its budget use
+by 1). Newton steps on the flat vector, each a QP (block-diagonal Hessian, box, slot rows)
+solved by DAQP. The certified bound is the Lagrangian with the QP's slot prices
+``mu >= 0``:
+
+.. math::
+
+    \tilde f(\hat k) + \min_{x \in box} (g + C^\top \mu)^\top (x - \hat k)
+    - \mu^\top (r - C \hat k) \le \min_X \tilde f,
+
+valid for any ``mu >= 0`` (weak duality and convexity) and separable over UAVs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...errors import ConfigError
+from ...model import NX
+from ...validation import as_choice, as_int, as_positive
+from ..riccati import finite_horizon_weights
+from ..sensing.branch_bound import branch_and_bound
+from ..sensing.coupling import Coupling
+from .objective import FleetObjective
+
+__all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
+
+FLEET_INTEGER_MODES = ("round", "exact")
+
+
+def slot_coupling(M: int, N: int, budget: float) -> Coupling:
+    """``N`` rows over the flat ``M N`` vector: row ``tau`` sums ``k_{i,tau}`` over ``i``."""
+    rows = np.zeros((N, M * N))
+    for tau in range(N):
+        rows[tau, tau::N] = 1.0
+    return Coupling(rows, np.full(N, float(budget)))
+
+
+@dataclass(frozen=True, eq=False)
+class FleetSensingResult:
+    """Result of :meth:`FleetSensing.solve`.
+
+    Attributes
+    ----------
+    k : ndarray, shape (M, N)
+        Schedules, int; ``k[:, 0]`` is the next slot's allocation.
+    objective : float
+        ``sum_i f_i`` at ``k``.
+    per_uav : ndarray, shape (M,)
+        ``f_i`` at ``k_i``.
+    bound : float
+        Certified lower bound of the program.
+    gap : float
+        ``objective - bound``.
+    status : str
+        ``"optimal"``, ``"node_limit"`` or ``"time_limit"``.
+    nodes : int
+        Relaxations and leaves evaluated (root included).
+    solve_time_s : float
+        Time inside the relaxations.
+    """
+
+    k: np.ndarray
+    objective: float
+    per_uav: np.ndarray
+    bound: float
+    gap: float
+    status: str
+    nodes: int
+    solve_time_s: float
+
+
+class FleetSensing:
+    """The fleet program of the module docstring.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The UAVs' scenarios, (M,).
+    horizon : int
+        ``N``.
+    budget : int
+        Subcarriers per slot ``b``.
+    allow_skip : bool
+        ``k = 0`` allowed.
+    terminal_Qs : sequence of ndarray (4, 4), optional
+        The UAVs' terminal weights (default their ``Q_goal``).
+    integer : {"round", "exact"}
+    node_limit : int
+    time_limit_s : float
+    tol : float
+        Optimality tolerance of the search, relative (and absolute below 1).
+    """
+
+    def __init__(
+        self,
+        scenarios,
+        horizon: int,
+        budget: int,
+        *,
+        allow_skip: bool = False,
+        terminal_Qs=None,
+        integer: str = "round",
+        node_limit: int = 2000,
+        time_limit_s: float = 10.0,
+        tol: float = 1e-7,
+    ):
+        self.scenarios = tuple(scenarios)
+        self.M = M = len(self.scenarios)
+        self.N = N = as_int("horizon", horizon, minimum=1)
+        self.K = K = self.scenarios[0].sensing.K
+        self.allow_skip = bool(allow_skip)
+        self.k_min = 0 if self.allow_skip else 1
+        self.budget = as_int("budget", budget, minimum=1)
+        if not self.allow_skip and self.budget < M:
+            raise ConfigError(f"infeasible budget: expected >= {M} UAVs", field="budget")
+        self.integer = as_choice("integer", integer, FLEET_INTEGER_MODES)
+        self.node_limit = as_int("node_limit", node_limit, minimum=1, maximum=10**7)
+        self.time_limit_s = as_positive("time_limit_s", time_limit_s)
+        self.tol = as_positive("tol", tol, allow_zero=True)
+        self.coupling = slot_coupling(M, N, self.budget)
+        gammas = []
+        for i, sc in enumerate(self.scenarios):
+            dyn, goal = sc.dynamics, sc.goal
+            Qf = goal.Q_goal if terminal_Qs is None else terminal_Qs[i]
+            w = finite_horizon_weights(
+                np.array(dyn.A),
+                np.array(dyn.B),
+                np.array(goal.Q_goal),
+                np.array(goal.R_goal),
+                np.array(Qf),
+                N,
+            )
+            gammas.append(w.gammas)
+        self.obj = FleetObjective(self.scenarios, np.stack(gammas))
+        # relative gap at which a relaxation stops: tight for the search; for "round" the
+        # relaxation only gives the start and the reported bound
+        self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol)) if integer == "exact" else 1e-7
+        self._kmax = np.full(M * N, float(K))
+        self._kmin = np.full(M * N, float(self.k_min))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm starts (the last slot prices, relaxed point and schedule)."""
+        self._mu = np.zeros(self.N)
+        self._mu_s = np.zeros(self.N)
+        self._prev = None
+        self._prev_s = None
+
+    # ------------------------------------------------------------------ evaluation
+    def set_info_coeffs(self, a) -> None:
+        """``a_{i,tau}``: a sequence of M scalars or (N,) arrays, or None for every UAV's
+        constant."""
+        self.obj.set_info_coeffs(a)
+
+    def per_uav(self, Ws, ks) -> np.ndarray:
+        """``f_i(k_i)`` for schedules ``ks`` (M, N), (M,)."""
+        ks = np.asarray(ks).reshape(self.M, 1, self.N)
+        return self.obj.f_int(Ws, ks)[:, 0]
+
+    def _evaluator(self, Ws):
+        """``evaluate(K) -> f`` (B,) over flat schedules ``K`` (B, M N): one batched call."""
+        M, N = self.M, self.N
+
+        def evaluate(Kf):
+            Kf = np.asarray(Kf)
+            ks = Kf.reshape(Kf.shape[0], M, N).transpose(1, 0, 2)
+            return self.obj.f_int(Ws, ks).sum(axis=0)
+
+        return evaluate
+
+    # ------------------------------------------------------------------ relaxation
+    def relax(self, Ws, kl, kh, s0=None, mu0=None):
+        """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
+        seconds)``: the larger of the two relaxations' bounds (in ``k``, module docstring,
+        and in ``s``); ``s`` the point of the one in ``k`` (0 on skipped coordinates).
+        When the point in ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it
+        is the continuous optimum, and the relaxation in ``k`` is skipped."""
+        s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
+        if not math.isfinite(lb_s):
+            return s_s, lb_s, st_s, dt_s
+        use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
+        if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
+            return s_s, lb_s, st_s, dt_s
+        s_k, lb_k, st_k, dt_k = self._relax_k(Ws, kl, kh, s0, mu0)
+        return s_k, max(lb_s, lb_k), st_k, dt_s + dt_k
+
+    def _relax_k(self, Ws, kl, kh, s0=None, mu0=None):
+        """The relaxation in ``k`` (module docstring) -> ``(s, bound, status, seconds)``,
+        ``s = k^2`` of its point (0 on skipped coordinates)."""
+        t0 = time.perf_counter()
+        M, N, b = self.M, self.N, float(self.budget)
+        n = M * N
+        skip_fixed = kh == 0
+        zero = kl == 0  # the skip is in the node: budget use relaxed to k - 1 >= 0
+        lo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
+        hi = np.where(skip_fixed, 1.0, kh)
+        least = np.where(zero, 0.0, lo).reshape(M, N).sum(axis=0)
+        if np.any(least > b + 1e-9 * max(1.0, b)):
+            return np.where(skip_fixed, 0.0, lo**2), math.inf, "infeasible", 0.0
+        rhs = b + zero.reshape(M, N).sum(axis=0)  # sum_i k_{i,tau} <= rhs_tau
+        # a slot with no room left pins its coordinates at their lower ends: fixed, so that
+        # the QP never sees a row that is active together with all its bounds
+        full = rhs - lo.reshape(M, N).sum(axis=0) <= 1e-12 * max(1.0, b)
+        if full.any():
+            hi = np.where(np.tile(full, M), lo, hi)
+        Kl, Kh = lo.reshape(M, N), hi.reshape(M, N)
+        skip_open = (zero & ~skip_fixed).reshape(M, N)
+        shift = None
+        if skip_open.any():
+            jl = self.obj.J((Kl**2)[:, None, :])[:, 0]
+            jh = self.obj.J((Kh**2)[:, None, :])[:, 0]
+            shift = np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0)
+        chords = ((Kh - Kl) == 1) & ~zero.reshape(M, N)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        Crow = self.coupling.rows
+        if s0 is None:
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
+        k = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
+        over = Crow @ (k - lo)
+        room = rhs - Crow @ lo
+        if np.any(over > room):  # pull toward lo until every slot row holds
+            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
+            k = lo + max(0.0, theta) * (k - lo)
+        fixed = hi <= lo
+        blocks = np.arange(n).reshape(M, N)
+
+        def evaluate(kvec, hess):
+            k2 = kvec.reshape(M, N)
+            if not hess:
+                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords)
+                return float(f.sum()), None, None
+            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords)
+            H = np.zeros((n, n))
+            for i in range(M):
+                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
+            H[fixed, :] = 0.0
+            H[:, fixed] = 0.0
+            return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), H
+
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        best_lb = -math.inf
+        A = np.vstack([np.eye(n), Crow])
+        bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
+        status = "optimal"
+        for _ in range(60):
+            f, g, H = evaluate(k, True)
+            best_lb = max(best_lb, self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu))
+            if f - best_lb <= self._rtol * (1.0 + abs(f)):
+                break
+            Hq = H.copy()
+            Hq[fixed, fixed] = 1.0
+            Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
+            # k is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - k, np.maximum(rhs - Crow @ k, 0.0)])
+            bl[:n] = lo - k
+            bu[:n][fixed] = 0.0
+            bl[:n][fixed] = 0.0
+            d, lam, ok = self._qp(Hq, g, A, bu, bl)
+            if not ok:
+                status = "qp_failed"
+                break
+            mu_qp = np.maximum(lam[n:], 0.0)
+            lb = self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu_qp)
+            if lb > best_lb:
+                best_lb, mu = lb, mu_qp
+            pred = float(g @ d)
+            if pred > -1e-15 * (1.0 + abs(f)):
+                break
+            t = 1.0
+            for _ls in range(30):
+                kt = np.clip(k + t * d, lo, hi)
+                if evaluate(kt, False)[0] <= f + 1e-4 * t * pred:
+                    break
+                t *= 0.5
+            else:
+                break
+            k = kt
+        self._mu = mu
+        return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
+
+    def _node_data(self, kl, kh):
+        """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
+        each slot's right-hand side, and the total J shift of the skip-open coordinates."""
+        M, N = self.M, self.N
+        skip_fixed = kh == 0
+        skip_open = (kl == 0) & (kh > 0)
+        klo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
+        khi = np.where(skip_fixed, 1.0, kh)
+        lo, hi = klo**2, khi**2
+        c = np.where(skip_fixed, 0.0, 1.0 / (klo + khi))
+        use0 = np.where(skip_fixed | skip_open, 0.0, klo)  # least budget use
+        const = use0 - c * lo  # budget use >= const + c s on the node
+        r = self.budget - const.reshape(M, N).sum(axis=0)
+        shift = 0.0
+        if skip_open.any():
+            jl = self.obj.J(lo.reshape(M, 1, N))[:, 0].reshape(-1)
+            jh = self.obj.J(hi.reshape(M, 1, N))[:, 0].reshape(-1)
+            shift = float(np.where(skip_open, np.maximum(0.0, np.maximum(jl, jh)), 0.0).sum())
+        return lo, hi, skip_fixed, c, r, shift
+
+    def _relax_s(self, Ws, kl, kh, s0=None, mu0=None):
+        """The relaxation in ``s`` (design.md, "Fleet"): ``J`` exact, the slot rows by the
+        secant of ``sqrt``; same return values as :meth:`_relax_k`. Exact for the
+        continuous program when its point meets the true slot rows."""
+        t0 = time.perf_counter()
+        M, N = self.M, self.N
+        n = M * N
+        lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
+        least = (np.where(skip_fixed | (kl == 0), 0.0, np.maximum(kl, 1.0))).reshape(M, N)
+        if np.any(least.sum(axis=0) > self.budget + 1e-9 * max(1.0, self.budget)):
+            return np.where(skip_fixed, 0.0, lo), math.inf, "infeasible", 0.0
+        # a slot with no room left pins its coordinates at their lower ends (c > 0): fix
+        # them, so that the QP never sees a row that is active with all its bounds
+        room = (r - (self.coupling.rows * c[None, :]) @ lo) <= 1e-12 * max(1.0, self.budget)
+        if room.any():
+            pin = np.tile(room, M) & (c > 0)
+            hi = np.where(pin, lo, hi)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        sep = self.obj.chords(kl.reshape(M, N), kh.reshape(M, N))
+        # the slot rows over the flat vector: sum_i c_{i,tau} s_{i,tau} <= r_tau
+        Crow = self.coupling.rows * c[None, :]
+        if s0 is None:
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
+        s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
+        over = Crow @ (s - lo)
+        room = r - Crow @ lo
+        if np.any(over > room):  # pull toward lo until every slot row holds
+            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
+            s = lo + max(0.0, theta) * (s - lo)
+        fixed = hi <= lo
+        blocks = np.arange(n).reshape(M, N)
+
+        def evaluate(svec, hess):
+            S2 = svec.reshape(M, N)
+            if not hess:
+                sk1 = None if sk is None else sk[:, None, :]
+                return float(self.obj.forward(Ws, S2[:, None, :], sk1, sep)[0].sum()), None, None
+            f, g, Hb = self.obj.fgh(Ws, S2, sk, sep)
+            H = np.zeros((n, n))
+            for i in range(M):
+                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
+            H[fixed, :] = 0.0
+            H[:, fixed] = 0.0
+            return float(f.sum()), g.reshape(-1), H
+
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        best_lb = -math.inf
+        A = np.vstack([np.eye(n), Crow])
+        bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
+        status = "optimal"
+        for _ in range(60):
+            f, g, H = evaluate(s, True)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu)
+            best_lb = max(best_lb, lb)
+            if f - best_lb <= self._rtol * (1.0 + abs(f)):
+                break
+            Hq = H.copy()
+            Hq[fixed, fixed] = 1.0
+            g = np.where(fixed, 0.0, g)
+            Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
+            # s is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - s, np.maximum(r - Crow @ s, 0.0)])
+            bl[:n] = lo - s
+            bu[:n][fixed] = 0.0
+            bl[:n][fixed] = 0.0
+            d, lam, ok = self._qp(Hq, g, A, bu, bl)
+            if not ok:
+                status = "qp_failed"
+                break
+            mu_qp = np.maximum(lam[n:], 0.0)
+            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu_qp)
+            if lb > best_lb:
+                best_lb, mu = lb, mu_qp
+            pred = float(g @ d)
+            if pred > -1e-15 * (1.0 + abs(f)):
+                break
+            t = 1.0
+            for _ls in range(30):
+                st = np.clip(s + t * d, lo, hi)
+                ft = evaluate(st, False)[0]
+                if ft <= f + 1e-4 * t * pred:
+                    break
+                t *= 0.5
+            else:
+                break
+            s = st
+        self._mu_s = mu
+        out_s = np.where(skip_fixed, 0.0, s)
+        return out_s, best_lb - shift, status, time.perf_counter() - t0
+
+    @staticmethod
+    def _lagrangian_bound(f, g, s, lo, hi, Crow, r, mu) -> float:
+        r"""Certified lower bound with slot prices ``mu >= 0`` (N,):
+        :math:`f(\hat s) + \min_{x \in [lo, hi]} (g + C^\top\mu)^\top (x - \hat s)
+        - \mu^\top (r - C \hat s)`, which is at most
+        :math:`f(\hat s) + \min_{x \in X} g^\top (x - \hat s)` (weak duality), itself at most
+        ``min_X f`` by convexity; it separates over coordinates (so over UAVs)."""
+        gl = g + Crow.T @ mu
+        x = np.where(gl > 0, lo, hi)
+        return float(f + gl @ (x - s) - mu @ (r - Crow @ s))
+
+    def _qp(self, H, g, A, bu, bl):
+        """``min 1/2 d'Hd + g'd`` s.t. ``bl <= A d <= bu`` by DAQP -> ``(d, lam, ok)``."""
+        import daqp
+
+        sense = np.zeros(A.shape[0], dtype=np.int32)
+        x, _, flag, info = daqp.solve(H, g, A, bu, bl, sense, primal_tol=1e-12)
+        x = np.asarray(x, dtype=float)
+        ok = int(flag) in (1, 2) and np.all(np.isfinite(x))
+        return x, np.asarray(info["lam"], dtype=float), ok
+
+    # ------------------------------------------------------------------ integer search
+    def _round(self, evaluate, s, kl, kh):
+        """Round ``sqrt(s)`` into the node; a slot over budget is first scaled down
+        proportionally (floor, then the largest remainders, within the node), then repaired
+        by lowering the coordinate of that slot whose decrement costs least. None if the
+        node has no integer point within the budget."""
+        M, N, b = self.M, self.N, self.budget
+        kr = np.clip(np.sqrt(np.maximum(s, 0.0)), kl, kh)
+        k = np.clip(np.rint(kr), kl, kh).astype(int)
+        K2, L2, H2 = k.reshape(M, N), kl.reshape(M, N), kh.reshape(M, N)
+        R2 = kr.reshape(M, N)
+        for tau in np.flatnonzero(K2.sum(axis=0) > b):
+            lo_t = L2[:, tau]
+            if lo_t.sum() > b:
+                return None
+            x = lo_t + (R2[:, tau] - lo_t) * (b - lo_t.sum()) / max(
+                1e-300, float((R2[:, tau] - lo_t).sum())
+            )
+            kt = np.clip(np.floor(x), lo_t, H2[:, tau]).astype(int)
+            left = b - int(kt.sum())
+            for i in np.argsort(-(x - np.floor(x)), kind="stable"):
+                if left <= 0:
+                    break
+                if kt[i] < H2[i, tau]:
+                    kt[i] += 1
+                    left -= 1
+            K2[:, tau] = kt
+        k = K2.reshape(-1)
+        while True:
+            bad = self.coupling.violated(k)
+            if bad.size == 0:
+                return k
+            idx = np.flatnonzero((k > kl) & np.any(self.coupling.rows[bad] > 0, axis=0))
+            if idx.size == 0:
+                return None
+            cand = np.repeat(k[None, :], idx.size, axis=0)
+            cand[np.arange(idx.size), idx] -= 1
+            k = cand[int(np.argmin(evaluate(cand)))]
+
+    def _local_search(self, Ws, k, fk, max_rounds=500):
+        """Best improvement over ``+-1`` moves and same-slot transfers ``(j, tau) -> (i,
+        tau)`` (the only pair moves a per-slot budget makes useful). A move changes at most
+        two UAVs' objectives and those separately, so every candidate's value comes from
+        each UAV's ``f_i(k_i +- e_tau)`` (2N evaluations per UAV, redone only for the UAVs
+        a move changes)."""
+        M, N, b = self.M, self.N, self.budget
+        K2 = np.asarray(k, dtype=int).reshape(M, N).copy()
+        lo, hi = self.k_min, self.K
+        eye = np.eye(N, dtype=int)
+        fv, up, dn = np.empty(M), np.empty((M, N)), np.empty((M, N))
+
+        def refresh(idx):
+            idx = np.atleast_1d(idx)
+            rows = np.concatenate(
+                [K2[idx][:, None, :], K2[idx][:, None, :] + eye, K2[idx][:, None, :] - eye],
+                axis=1,
+            )  # (U, 2N + 1, N)
+            ok = (rows >= lo).all(2) & (rows <= hi).all(2)
+            vals = np.where(ok, self.obj.f_int(Ws, np.clip(rows, lo, hi), uavs=idx), np.inf)
+            fv[idx], up[idx], dn[idx] = vals[:, 0], vals[:, 1 : N + 1], vals[:, N + 1 :]
+
+        refresh(np.arange(M))
+        tol = 1e-14 * max(1.0, abs(float(fv.sum())))
+        for _ in range(max_rounds):
+            room = K2.sum(axis=0) < b  # (N,) slots with a free subcarrier
+            d_up = np.where(room[None, :], up - fv[:, None], np.inf)
+            d_dn = dn - fv[:, None]
+            # transfers: +1 to i, -1 to j in the same slot (i != j)
+            d_tr = (up - fv[:, None])[:, None, :] + (dn - fv[:, None])[None, :, :]
+            d_tr[np.arange(M), np.arange(M), :] = np.inf
+            best = [float(d_up.min()), float(d_dn.min()), float(d_tr.min())]
+            which = int(np.argmin(best))
+            if not best[which] < -tol:
+                break
+            if which == 0:
+                i, tau = np.unravel_index(int(np.argmin(d_up)), d_up.shape)
+                K2[i, tau] += 1
+                refresh(i)
+            elif which == 1:
+                i, tau = np.unravel_index(int(np.argmin(d_dn)), d_dn.shape)
+                K2[i, tau] -= 1
+                refresh(i)
+            else:
+                i, j, tau = np.unravel_index(int(np.argmin(d_tr)), d_tr.shape)
+                K2[i, tau] += 1
+                K2[j, tau] -= 1
+                refresh(np.array([i, j]))
+        return K2.reshape(-1), float(fv.sum())
+
+    def solve(self, Ws) -> FleetSensingResult:
+        """Plan every UAV's ``k_{t+1..t+N}`` from the covariances ``Ws`` (M, 4, 4)."""
+        t_start = time.perf_counter()
+        Ws = [np.asarray(W, dtype=float).reshape(NX, NX) for W in Ws]
+        if len(Ws) != self.M:
+            raise ConfigError(f"expected {self.M} covariances, got {len(Ws)}", field="W")
+        kl0, kh0 = self._kmin.copy(), self._kmax.copy()
+        s_warm = None
+        if self._prev_s is not None:
+            p2 = self._prev_s.reshape(self.M, self.N)
+            s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
+        # "round" takes the relaxation in k alone (its point starts the rounding, its bound
+        # is the reported one); "exact" the larger of both bounds at every node
+        relax = self.relax if self.integer == "exact" else self._relax_k
+        s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
+        self._prev_s = np.where(s_root > 0, s_root, 1.0)
+        evaluate = self._evaluator(Ws)
+        # incumbents: the rounded relaxation, and the last plan shifted by one slot
+        starts = [self._round(evaluate, s_root, kl0, kh0)]
+        if self._prev is not None:
+            prev = np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).reshape(-1)
+            starts.append(self._round(evaluate, prev.astype(float) ** 2, kl0, kh0))
+        starts = [k for k in starts if k is not None]
+        vals = [float(evaluate(k[None, :])[0]) for k in starts]
+        j = int(np.argmin(vals))
+        k, fk = starts[j], vals[j]
+        k, fk = self._local_search(Ws, k, fk)
+        status, nodes, bound = "optimal", 1, min(root_lb, fk)
+        if self.integer == "exact":
+            bb = branch_and_bound(
+                kl0,
+                kh0,
+                (s_root, root_lb),
+                (k, fk),
+                lambda kl, kh, s: self.relax(Ws, kl, kh, s0=np.where(s > 0, s, 1.0), mu0=self._mu),
+                evaluate,
+                lambda s, kl, kh: self._round(evaluate, s, kl, kh),
+                self.coupling,
+                tol=self.tol,
+                node_limit=self.node_limit,
+                time_limit_s=self.time_limit_s,
+                t_start=t_start,
+                three_way=True,
+                solve_time=solve_time,
+            )
+            k, fk, bound, status, nodes, solve_time = (
+                bb.k,
+                bb.objective,
+                bb.bound,
+                bb.status,
+                bb.nodes,
+                bb.solve_time_s,
+            )
+        k = np.asarray(k, dtype=int).reshape(self.M, self.N)
+        self._prev = k.copy()
+        per = self.per_uav(Ws, k)
+        return FleetSensingResult(
+            k=k,
+            objective=float(fk),
+            per_uav=per,
+            bound=float(bound),
+            gap=float(fk - bound),
+            status=status,
+            nodes=int(nodes),
+            solve_time_s=solve_time,
+        )
