@@ -359,11 +359,12 @@ class Trajectory:
 
     .. math::
 
-        \rho(t) = A_\rho \sin(f t) + \rho_0, \quad \psi(t) = \omega^{des} t, \quad
+        \rho(t) = A_\rho \sin(f t) + \rho_0, \quad \psi(t) = \omega^{des} t + \psi_0, \quad
         v_\rho(t) = A_v \cos(f t), \quad \omega(t) = \omega^{des}, \qquad t = \text{step}\,\Delta t.
 
-    ``v_rho`` is kept as the paper writes it (``5 cos(0.5 t)``), which is not the
-    derivative of ``rho`` (``2.5 cos(0.5 t)``).
+    ``phase`` is the azimuth at ``t = 0``, ``psi_0`` in rad (default 0, the paper's; a
+    fleet's UAVs may start at different azimuths). ``v_rho`` is kept as the paper writes
+    it (``5 cos(0.5 t)``), which is not the derivative of ``rho`` (``2.5 cos(0.5 t)``).
     """
 
     rho_offset: float = 100.0
@@ -371,9 +372,11 @@ class Trajectory:
     rho_freq: float = 0.5
     v_rho_amplitude: float = 5.0
     omega_des: float = 0.1
+    phase: float = 0.0
 
     def __post_init__(self):
-        for name in ("rho_offset", "rho_amplitude", "rho_freq", "v_rho_amplitude", "omega_des"):
+        names = ("rho_offset", "rho_amplitude", "rho_freq", "v_rho_amplitude", "omega_des")
+        for name in (*names, "phase"):
             _set(self, name, as_finite(name, getattr(self, name)))
 
     def desired(self, steps, dt: float) -> np.ndarray:
@@ -382,7 +385,7 @@ class Trajectory:
         out = np.stack(
             [
                 self.rho_amplitude * np.sin(self.rho_freq * t) + self.rho_offset,
-                self.omega_des * t,
+                self.omega_des * t + self.phase if self.phase else self.omega_des * t,
                 self.v_rho_amplitude * np.cos(self.rho_freq * t),
                 np.full_like(t, self.omega_des),
             ],
@@ -609,6 +612,7 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
     "rho_freq": ("trajectory", "rho_freq"),
     "v_rho_amplitude": ("trajectory", "v_rho_amplitude"),
     "omega_des": ("trajectory", "omega_des"),
+    "phase": ("trajectory", "phase"),
     "x0": (None, "x0"),
     "W0": (None, "W0"),
     "steps": (None, "steps"),
