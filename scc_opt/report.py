@@ -420,7 +420,7 @@ def _channel_figures(out: Path, exp: Experiment, all_traces, plt) -> list[str]:
     names = []
     sens = exp.scenario.sensing
     first_point = exp.rows[0].scenario_point
-    traces = [(row, tr) for row, tr in all_traces if row.scenario_point == first_point][:4]
+    traces = [(row, tr) for row, tr in all_traces if row.scenario_point == first_point][:6]
     # top view: the SNR in dB the channel gives at each position, with each planner's
     # flown trajectory coloured by the k it used
     reach = max(float(np.abs(tr["x"][:, 0]).max()) for _, tr in traces) * 1.15
