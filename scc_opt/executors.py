@@ -126,19 +126,7 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
 
         return fleet_result(spec, planner)
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
-    out = {
-        "row": spec.row,
-        "seed": spec.seed,
-        "control_cost": run.control_cost,
-        "sensing_cost": run.sensing_cost,
-        "total_cost": run.total_cost,
-        "mean_subcarriers": run.mean_subcarriers,
-        "plan_times": run.plan_times,
-        "solve_times": run.solve_times,
-        "status_counts": run.status_counts(),
-        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
-        "nodes_mean": float(run.nodes.mean()),
-    }
+    out = run_numbers(spec, run)
     if spec.scenario.sensing.varying:
         out["snr_zones"] = snr_zones(run.snr, run.k, spec.scenario.sensing.snr)
     if spec.keep_trace:
@@ -166,6 +154,25 @@ def snr_zones(snr: np.ndarray, k: np.ndarray, nominal: float) -> dict:
         sel = (rel_db >= lo) & (rel_db < hi)
         out[name] = {"steps": int(sel.sum()), "k_sum": int(np.asarray(k)[sel].sum())}
     return out
+
+
+def run_numbers(spec: RunSpec, run) -> dict:
+    """The numbers every run result has (a :class:`~scc_opt.simulation.Run` or a fleet run):
+    ``row``, ``seed``, the three costs, ``mean_subcarriers``, the time arrays,
+    ``status_counts``, ``gap_max`` and ``nodes_mean``."""
+    return {
+        "row": spec.row,
+        "seed": spec.seed,
+        "control_cost": run.control_cost,
+        "sensing_cost": run.sensing_cost,
+        "total_cost": run.total_cost,
+        "mean_subcarriers": run.mean_subcarriers,
+        "plan_times": run.plan_times,
+        "solve_times": run.solve_times,
+        "status_counts": run.status_counts(),
+        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
+        "nodes_mean": float(run.nodes.mean()),
+    }
 
 
 class Executor:

@@ -308,24 +308,14 @@ def fleet_result(spec, planner) -> dict:
     ``sensing``, ``mean_k``, each (M,)); with ``keep_trace`` the trace arrays are (T, M)."""
     fleet = spec.scenario
     run = simulate_fleet(fleet, planner, spec.seed, spec.steps)
-    out = {
-        "row": spec.row,
-        "seed": spec.seed,
-        "control_cost": run.control_cost,
-        "sensing_cost": run.sensing_cost,
-        "total_cost": run.total_cost,
-        "mean_subcarriers": run.mean_subcarriers,
-        "plan_times": run.plan_times,
-        "solve_times": run.solve_times,
-        "status_counts": run.status_counts(),
-        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
-        "nodes_mean": float(run.nodes.mean()),
-        "per_uav": {
-            "names": list(run.uav_names),
-            "control": run.per_uav_control.tolist(),
-            "sensing": run.per_uav_sensing.tolist(),
-            "mean_k": run.per_uav_mean_k.tolist(),
-        },
+    from .executors import run_numbers
+
+    out = run_numbers(spec, run)
+    out["per_uav"] = {
+        "names": list(run.uav_names),
+        "control": run.per_uav_control.tolist(),
+        "sensing": run.per_uav_sensing.tolist(),
+        "mean_k": run.per_uav_mean_k.tolist(),
     }
     if spec.keep_trace:
         T = spec.steps
