@@ -18,6 +18,8 @@ __version__ = "0.1.0"
 
 # public name -> submodule that defines it
 _EXPORTS = {
+    "ChannelMap": "channel",
+    "load_channel_map": "channel",
     "ConfigError": "errors",
     "Experiment": "experiments",
     "load_experiment": "experiments",
@@ -103,6 +105,8 @@ __all__ = [
     "FleetRun",
     "load_fleet",
     "simulate_fleet",
+    "ChannelMap",
+    "load_channel_map",
 ]
 
 
@@ -121,6 +125,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
+    from .channel import ChannelMap, load_channel_map
     from .errors import ConfigError
     from .experiments import Experiment, load_experiment, run_experiment, summarize
     from .fleet import Fleet, load_fleet

@@ -41,6 +41,8 @@ def test_public_names_are_unchanged_and_resolve():
         "JointOptions", "JointPlanner",
         # added with fleets
         "Fleet", "FleetRun", "load_fleet", "simulate_fleet",
+        # added with the channel models
+        "ChannelMap", "load_channel_map",
     }  # fmt: skip
     assert set(scc_opt.__all__) == expected and len(scc_opt.__all__) == len(expected)
     from scc_opt import inference, model, simulation
