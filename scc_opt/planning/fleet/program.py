@@ -66,6 +66,29 @@ def slot_coupling(M: int, N: int, budget: float) -> Coupling:
     return Coupling(rows, np.full(N, float(budget)))
 
 
+def _feasible_start(x, lo, Crow, rhs):
+    """``x`` pulled toward ``lo`` (one common factor) until every row ``Crow x <= rhs``
+    holds; ``x`` itself if it already does."""
+    over = Crow @ (x - lo)
+    room = rhs - Crow @ lo
+    if np.any(over > room):
+        theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
+        x = lo + max(0.0, theta) * (x - lo)
+    return x
+
+
+def _block_hessian(Hb, fixed):
+    """The (M N, M N) Hessian of a fleet objective from its per-UAV blocks ``Hb`` (M, N, N)
+    (the UAVs share no variable), with the rows and columns of ``fixed`` zeroed."""
+    M, N = Hb.shape[0], Hb.shape[1]
+    H = np.zeros((M * N, M * N))
+    for i in range(M):
+        H[i * N : (i + 1) * N, i * N : (i + 1) * N] = Hb[i]
+    H[fixed, :] = 0.0
+    H[:, fixed] = 0.0
+    return H
+
+
 @dataclass(frozen=True, eq=False)
 class FleetSensingResult:
     """Result of :meth:`FleetSensing.solve`.
@@ -220,7 +243,6 @@ class FleetSensing:
         ``s = k^2`` of its point (0 on skipped coordinates)."""
         t0 = time.perf_counter()
         M, N, b = self.M, self.N, float(self.budget)
-        n = M * N
         skip_fixed = kh == 0
         zero = kl == 0  # the skip is in the node: budget use relaxed to k - 1 >= 0
         lo = np.where(skip_fixed, 1.0, np.maximum(kl, 1.0))
@@ -246,14 +268,9 @@ class FleetSensing:
         Crow = self.coupling.rows
         if s0 is None:
             s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
-        k = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
-        over = Crow @ (k - lo)
-        room = rhs - Crow @ lo
-        if np.any(over > room):  # pull toward lo until every slot row holds
-            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
-            k = lo + max(0.0, theta) * (k - lo)
+        k0 = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
+        k = _feasible_start(k0, lo, Crow, rhs)
         fixed = hi <= lo
-        blocks = np.arange(n).reshape(M, N)
 
         def evaluate(kvec, hess):
             k2 = kvec.reshape(M, N)
@@ -261,51 +278,9 @@ class FleetSensing:
                 f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords)
                 return float(f.sum()), None, None
             f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords)
-            H = np.zeros((n, n))
-            for i in range(M):
-                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
-            H[fixed, :] = 0.0
-            H[:, fixed] = 0.0
-            return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), H
+            return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), _block_hessian(Hb, fixed)
 
-        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
-        best_lb = -math.inf
-        A = np.vstack([np.eye(n), Crow])
-        bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
-        status = "optimal"
-        for _ in range(60):
-            f, g, H = evaluate(k, True)
-            best_lb = max(best_lb, self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu))
-            if f - best_lb <= self._rtol * (1.0 + abs(f)):
-                break
-            Hq = H.copy()
-            Hq[fixed, fixed] = 1.0
-            Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
-            # k is feasible (kept so by the line search): clip rounding below zero
-            bu = np.concatenate([hi - k, np.maximum(rhs - Crow @ k, 0.0)])
-            bl[:n] = lo - k
-            bu[:n][fixed] = 0.0
-            bl[:n][fixed] = 0.0
-            d, lam, ok = self._qp(Hq, g, A, bu, bl)
-            if not ok:
-                status = "qp_failed"
-                break
-            mu_qp = np.maximum(lam[n:], 0.0)
-            lb = self._lagrangian_bound(f, g, k, lo, hi, Crow, rhs, mu_qp)
-            if lb > best_lb:
-                best_lb, mu = lb, mu_qp
-            pred = float(g @ d)
-            if pred > -1e-15 * (1.0 + abs(f)):
-                break
-            t = 1.0
-            for _ls in range(30):
-                kt = np.clip(k + t * d, lo, hi)
-                if evaluate(kt, False)[0] <= f + 1e-4 * t * pred:
-                    break
-                t *= 0.5
-            else:
-                break
-            k = kt
+        k, best_lb, status, mu = self._projected_newton(evaluate, k, lo, hi, fixed, Crow, rhs, mu0)
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
 
@@ -335,7 +310,6 @@ class FleetSensing:
         continuous program when its point meets the true slot rows."""
         t0 = time.perf_counter()
         M, N = self.M, self.N
-        n = M * N
         lo, hi, skip_fixed, c, r, shift = self._node_data(kl, kh)
         least = (np.where(skip_fixed | (kl == 0), 0.0, np.maximum(kl, 1.0))).reshape(M, N)
         if np.any(least.sum(axis=0) > self.budget + 1e-9 * max(1.0, self.budget)):
@@ -352,14 +326,8 @@ class FleetSensing:
         Crow = self.coupling.rows * c[None, :]
         if s0 is None:
             s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
-        s = np.clip(np.where(skip_fixed, 1.0, s0), lo, hi)
-        over = Crow @ (s - lo)
-        room = r - Crow @ lo
-        if np.any(over > room):  # pull toward lo until every slot row holds
-            theta = np.min(np.where(over > room, room / np.where(over > 0, over, 1.0), 1.0))
-            s = lo + max(0.0, theta) * (s - lo)
+        s = _feasible_start(np.clip(np.where(skip_fixed, 1.0, s0), lo, hi), lo, Crow, r)
         fixed = hi <= lo
-        blocks = np.arange(n).reshape(M, N)
 
         def evaluate(svec, hess):
             S2 = svec.reshape(M, N)
@@ -367,31 +335,38 @@ class FleetSensing:
                 sk1 = None if sk is None else sk[:, None, :]
                 return float(self.obj.forward(Ws, S2[:, None, :], sk1, sep)[0].sum()), None, None
             f, g, Hb = self.obj.fgh(Ws, S2, sk, sep)
-            H = np.zeros((n, n))
-            for i in range(M):
-                H[np.ix_(blocks[i], blocks[i])] = Hb[i]
-            H[fixed, :] = 0.0
-            H[:, fixed] = 0.0
-            return float(f.sum()), g.reshape(-1), H
+            return float(f.sum()), g.reshape(-1), _block_hessian(Hb, fixed)
 
+        s, best_lb, status, mu = self._projected_newton(evaluate, s, lo, hi, fixed, Crow, r, mu0)
+        self._mu_s = mu
+        out_s = np.where(skip_fixed, 0.0, s)
+        return out_s, best_lb - shift, status, time.perf_counter() - t0
+
+    def _projected_newton(self, evaluate, x, lo, hi, fixed, Crow, rhs, mu0):
+        """Projected Newton on ``lo <= x <= hi``, ``Crow x <= rhs`` (the slot rows) from a
+        feasible ``x`` -> ``(x, best Lagrangian bound, status, slot prices)``. ``evaluate(x,
+        hess)`` gives ``f`` and, with ``hess``, the gradient and the block Hessian (zero on
+        the ``fixed`` coordinates). Each step solves the box- and row-constrained Newton QP;
+        its row multipliers are the prices of the bound; an Armijo search keeps ``x``
+        feasible. Stops when the bound certifies ``f`` to ``_rtol``."""
+        n, N = x.size, Crow.shape[0]
         mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
         best_lb = -math.inf
         A = np.vstack([np.eye(n), Crow])
         bl = np.concatenate([np.zeros(n), np.full(N, -1e30)])
         status = "optimal"
         for _ in range(60):
-            f, g, H = evaluate(s, True)
-            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu)
-            best_lb = max(best_lb, lb)
+            f, g, H = evaluate(x, True)
+            best_lb = max(best_lb, self._lagrangian_bound(f, g, x, lo, hi, Crow, rhs, mu))
             if f - best_lb <= self._rtol * (1.0 + abs(f)):
                 break
             Hq = H.copy()
             Hq[fixed, fixed] = 1.0
             g = np.where(fixed, 0.0, g)
             Hq += 1e-12 * max(1.0, float(np.abs(np.diag(Hq)).max())) * np.eye(n)
-            # s is feasible (kept so by the line search): clip rounding below zero
-            bu = np.concatenate([hi - s, np.maximum(r - Crow @ s, 0.0)])
-            bl[:n] = lo - s
+            # x is feasible (kept so by the line search): clip rounding below zero
+            bu = np.concatenate([hi - x, np.maximum(rhs - Crow @ x, 0.0)])
+            bl[:n] = lo - x
             bu[:n][fixed] = 0.0
             bl[:n][fixed] = 0.0
             d, lam, ok = self._qp(Hq, g, A, bu, bl)
@@ -399,7 +374,7 @@ class FleetSensing:
                 status = "qp_failed"
                 break
             mu_qp = np.maximum(lam[n:], 0.0)
-            lb = self._lagrangian_bound(f, g, s, lo, hi, Crow, r, mu_qp)
+            lb = self._lagrangian_bound(f, g, x, lo, hi, Crow, rhs, mu_qp)
             if lb > best_lb:
                 best_lb, mu = lb, mu_qp
             pred = float(g @ d)
@@ -407,17 +382,14 @@ class FleetSensing:
                 break
             t = 1.0
             for _ls in range(30):
-                st = np.clip(s + t * d, lo, hi)
-                ft = evaluate(st, False)[0]
-                if ft <= f + 1e-4 * t * pred:
+                xt = np.clip(x + t * d, lo, hi)
+                if evaluate(xt, False)[0] <= f + 1e-4 * t * pred:
                     break
                 t *= 0.5
             else:
                 break
-            s = st
-        self._mu_s = mu
-        out_s = np.where(skip_fixed, 0.0, s)
-        return out_s, best_lb - shift, status, time.perf_counter() - t0
+            x = xt
+        return x, best_lb, status, mu
 
     @staticmethod
     def _lagrangian_bound(f, g, s, lo, hi, Crow, r, mu) -> float:
