@@ -290,18 +290,33 @@ class SensingModel:
         self.check_k(k)
         return 1.0 / (self.info_coeff(x) * np.asarray(k, dtype=float) ** 2)
 
+    def variances(self, k, x=None) -> tuple:
+        """``(sigma_r^2(k, x), sigma_theta^2(x))``, the diagonal of ``R(k, x)``, from one
+        evaluation of the channel at ``x`` (equal to :meth:`sigma_r2` and
+        :meth:`aoa_variance`)."""
+        self.check_k(k)
+        g = self.snr_at(x) if x is not None and self.varying else None
+        a = self.nominal_info_coeff if g is None else self.nominal_info_coeff * g / self.snr
+        sr2 = 1.0 / (a * np.asarray(k, dtype=float) ** 2)
+        if g is None or not self.aoa_scales_with_snr:
+            return sr2, self.sigma_theta2
+        return sr2, self.sigma_theta2 * self.snr / g
+
     def R(self, k: float, x=None) -> np.ndarray:
         """Measurement covariance ``R(k, x)`` at one state ``x`` (4,) (default nominal),
         shape (2, 2)."""
-        return np.diag([float(self.sigma_r2(k, x)), float(self.aoa_variance(x))])
+        sr2, st2 = self.variances(k, x)
+        return np.diag([float(sr2), float(st2)])
 
     def R_chol_diag(self, k: float, x=None) -> np.ndarray:
         """Standard deviations ``sqrt(diag R(k, x))``, shape (2,)."""
-        return np.sqrt(np.array([float(self.sigma_r2(k, x)), float(self.aoa_variance(x))]))
+        sr2, st2 = self.variances(k, x)
+        return np.sqrt(np.array([float(sr2), float(st2)]))
 
     def log_det_R(self, k, x=None) -> np.ndarray | float:
         r""":math:`\log\det R(k, x) = \log\sigma_r^2(k, x) + \log\sigma_\theta^2(x)`."""
-        return np.log(self.sigma_r2(k, x)) + np.log(self.aoa_variance(x))
+        sr2, st2 = self.variances(k, x)
+        return np.log(sr2) + np.log(st2)
 
     def measurement_structure(self) -> MeasurementStructure:
         """Which measurement the subcarriers act on (design.md, "Sensing model")."""
