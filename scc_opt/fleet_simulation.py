@@ -31,7 +31,6 @@ import numpy as np
 from .errors import ConfigError, SimulationError
 from .fleet import Fleet
 from .inference import Belief, predict, update
-from .planning.fleet.planners import position_dependent
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
 __all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]
@@ -202,7 +201,7 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
     per_k: list[dict] = [{} for _ in range(M)]
     # a position-dependent channel is evaluated every slot (R(k, x) at the true state for
     # y and J_s, at the predicted mean for the filter); a constant one once per k value
-    varying = [position_dependent(sc.sensing) for sc in uavs]
+    varying = [sc.sensing.varying for sc in uavs]
     for i, sc in enumerate(uavs):
         x[0, i], means[0, i], covs[0, i] = sc.x0, sc.x0, sc.W0
 

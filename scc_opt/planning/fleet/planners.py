@@ -36,7 +36,6 @@ __all__ = [
     "FleetCoupled",
     "FLEET_TYPES",
     "is_fleet_type",
-    "position_dependent",
 ]
 
 
@@ -220,12 +219,6 @@ class FleetCoupledOptions(FleetOptions):
         s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
 
 
-def position_dependent(sensing) -> bool:
-    """Whether the SNR depends on the position (``SensingModel.varying``: design.md,
-    "Channel models")."""
-    return bool(sensing.varying)
-
-
 @register
 class FleetCoupled(FleetPlanner):
     """One program over every UAV's schedule with a budget row per slot (:mod:`.program`).
@@ -258,7 +251,7 @@ class FleetCoupled(FleetPlanner):
             time_limit_s=o.time_limit_s,
             tol=o.sensing_tol,
         )
-        self._varying = [position_dependent(sc.sensing) for sc in fleet.uavs]
+        self._varying = [sc.sensing.varying for sc in fleet.uavs]
 
     def reset(self, rngs=None):
         super().reset(rngs)
