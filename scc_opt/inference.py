@@ -30,6 +30,8 @@ __all__ = [
     "Belief",
     "predict",
     "update",
+    "update_selected",
+    "selected_rows",
     "free_energy",
     "gaussian_vfe",
     "posterior_covariance",
@@ -194,6 +196,59 @@ def update(
     W = IKC @ W_pred @ IKC.T + K @ R @ K.T  # Joseph form
     W = 0.5 * (W + W.T)
     F = 0.5 * (float(r @ Si @ r) + logdet_S + y.size * _LOG_2PI)
+    return m, W, F
+
+
+def selected_rows(C: np.ndarray) -> tuple[int, ...] | None:
+    """The states a measurement matrix reads, when each row of ``C`` (d, n) is a unit
+    vector ``e_j'`` (one state per measurement, as in the model's ``[range, angle]``);
+    otherwise None."""
+    C = np.asarray(C)
+    if C.ndim != 2 or not np.all((C == 0) | (C == 1)) or not np.all(C.sum(axis=1) == 1):
+        return None
+    return tuple(int(j) for j in np.argmax(C, axis=1))
+
+
+def update_selected(
+    m_pred: np.ndarray, W_pred: np.ndarray, rows: tuple[int, int], r_var, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    r""":func:`update` for ``C = [e_{j_1}'; e_{j_2}']`` (``rows = (j_1, j_2)``, from
+    :func:`selected_rows`) and a diagonal ``R = diag(r_var)``: the same Joseph form, with
+    every product by ``C`` written as the selection it is.
+
+    .. math::
+
+        S = W^-_{jj} + R, \quad K = W^-_{:, j} S^{-1}, \quad m = m^- + K (y - m^-_j),
+
+        X = (I - K C) W^- = W^- - K (W^-_{:, j})^\top, \quad
+        W = X (I - K C)^\top + K R K^\top = X - (X_{:, j} - K R) K^\top,
+
+    symmetrised. The 2x2 ``S`` is inverted in closed form. ``m_pred`` (n,), ``W_pred``
+    (n, n), ``r_var`` (2,), ``y`` (2,); returns ``(m (n,), W (n, n), F)`` as
+    :func:`update` (equal to rounding, ``tests/test_inference.py``), and raises
+    :class:`numpy.linalg.LinAlgError` when ``S`` is not positive definite.
+    """
+    j1, j2 = rows
+    sel = slice(j1, j1 + 2) if j2 == j1 + 1 else list(rows)  # a slice: no fancy-index copy
+    WC = W_pred[:, sel]  # W- C'  (n, 2)
+    r1, r2 = float(r_var[0]), float(r_var[1])
+    s11 = float(WC[j1, 0]) + r1  # S = C W- C' + R
+    s22 = float(WC[j2, 1]) + r2
+    s12 = 0.5 * (float(WC[j1, 1]) + float(WC[j2, 0]))
+    det = s11 * s22 - s12 * s12
+    if not (s11 > 0 and det > 0):
+        raise np.linalg.LinAlgError("innovation covariance is not positive definite")
+    b = -s12 / det
+    Si = np.array([[s22 / det, b], [b, s11 / det]])
+    r = y - m_pred[sel]  # y - C m-
+    K = WC @ Si  # K = W- C' S^-1
+    m = m_pred + K @ r
+    X = W_pred - K @ WC.T  # (I - K C) W-
+    W = X - (X[:, sel] - K * np.array([r1, r2])) @ K.T  # X (I - K C)' + K R K' (Joseph)
+    W = 0.5 * (W + W.T)
+    e1, e2 = r.tolist()  # r' S^-1 r of the 2x2 inverse above, in Python floats
+    quad = (s22 * e1 * e1 + s11 * e2 * e2) / det + 2.0 * b * e1 * e2
+    F = 0.5 * (quad + math.log(det) + 2 * _LOG_2PI)
     return m, W, F
 
 

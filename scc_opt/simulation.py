@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError, SimulationError
-from .inference import Belief, predict, update
+from .inference import Belief, predict, selected_rows, update, update_selected
 from .model import Scenario
 from .planning.base import Planner
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
@@ -157,13 +157,10 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     ys = np.empty((T, 2))
     us = np.empty((T, 2))
     ks = np.empty(T, dtype=int)
-    jc, js, vfe = np.empty(T), np.empty(T), np.empty(T)
+    js, vfe = np.empty(T), np.empty(T)
     t_plan, t_solve, gaps = np.empty(T), np.empty(T), np.empty(T)
     nodes = np.zeros(T, dtype=int)
     statuses = np.empty(T, dtype=object)
-
-    def stop(t: int, what: str):
-        return SimulationError(what, planner=planner.name, step=t, seed=seed)
 
     # built once (design.md, "Simulation"): desired states, cost weights, and per-k
     # sensing cost, R(k) and its standard deviations for the k values a run uses
@@ -172,6 +169,25 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     per_k: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
     varying = sens.varying
     snr = np.full(T, float(sens.snr))
+    rows = selected_rows(C)  # C reads states `rows`: the update's structured form
+    sel = None if rows is None else list(rows)
+    if rows is not None and rows[1] == rows[0] + 1:
+        sel = slice(rows[0], rows[0] + 2)  # C x as a view, without a fancy-index copy
+
+    def control_costs(n: int) -> np.ndarray:
+        """J_c(x_{t+1}, u_t) of the first ``n`` steps, in one batch."""
+        err = x[1 : n + 1] - x_des[1 : n + 1]
+        u = us[:n]
+        return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
+
+    def stop(t: int, what: str):
+        # a control cost is checked in one batch, so an earlier non-finite one is the
+        # first failure (it never stops the loop: nothing downstream reads it)
+        bad = np.flatnonzero(~np.isfinite(control_costs(t)))
+        if bad.size:
+            t = int(bad[0])
+            what = f"the control cost is not finite ({short_repr(control_costs(t + 1)[t])})"
+        return SimulationError(what, planner=planner.name, step=t, seed=seed)
 
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
@@ -183,7 +199,12 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         else:  # our own Kalman posterior, finite-checked below at every step
             belief = Belief.trusted(means[t], covs[t])
         t0 = time.perf_counter()
-        plan = planner.plan(belief, t)
+        try:
+            plan = planner.plan(belief, t)
+        except Exception:  # an earlier step's overflowed control cost is the first failure
+            if t and not np.all(np.isfinite(control_costs(t))):
+                raise stop(t, "") from None
+            raise
         t_plan[t] = time.perf_counter() - t0
         u, k = plan.u, plan.k_next
         if not (math.isfinite(u[0]) and math.isfinite(u[1])):
@@ -191,34 +212,39 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         if not (isinstance(k, int | np.integer) and 1 <= k <= K):
             raise stop(t, f"planner returned k = {short_repr(k)}, expected an integer in 1..{K}")
         k = int(k)
-        x[t + 1] = A @ x[t] + B @ u + w[t]
-        err = x[t + 1] - x_des[t + 1]
-        jc[t] = float(err @ Qg @ err + u @ Rg @ u)  # J_c(x_{t+1}, u_t)
+        us[t], ks[t] = u, k
+        x_next = x[t + 1]
+        x_next[:] = A @ x[t] + B @ u + w[t]
         m_pred, W_pred = predict(means[t], covs[t], A, B, u, Q)
         if varying:  # R(k, x) at the true state for y, at the predicted mean for the filter
-            xt = x[t + 1]
-            js[t] = float(scenario.sensing_cost(k, xt))  # J_s(k, x_{t+1})
-            snr[t] = sens.snr_at(xt)
-            ys[t] = C @ xt + sens.R_chol_diag(k, xt) * e[t]
-            R_k = sens.R(k, m_pred)
+            js[t] = float(scenario.sensing_cost(k, x_next))  # J_s(k, x_{t+1})
+            snr[t] = sens.snr_at(x_next)
+            ys[t] = C @ x_next + sens.R_chol_diag(k, x_next) * e[t]
+            r_var = sens.variances(k, m_pred)
         else:
             if k not in per_k:
-                per_k[k] = (float(scenario.sensing_cost(k)), sens.R(k), sens.R_chol_diag(k))
-            js_k, R_k, r_std = per_k[k]
-            js[t] = js_k
-            ys[t] = C @ x[t + 1] + r_std * e[t]
+                R_k = sens.R(k)
+                per_k[k] = (float(scenario.sensing_cost(k)), np.diag(R_k), sens.R_chol_diag(k))
+            js[t], r_var, r_std = per_k[k]
+            ys[t] = (C @ x_next if sel is None else x_next[sel]) + r_std * e[t]
         try:
-            means[t + 1], covs[t + 1], vfe[t] = update(m_pred, W_pred, C, R_k, ys[t])
+            if rows is None:
+                post = update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), ys[t])
+            else:
+                post = update_selected(m_pred, W_pred, rows, r_var, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
+        means[t + 1], covs[t + 1], vfe[t] = post
         # one finiteness test per step: a sum is finite only if every term is (u is
-        # finite, tested above)
-        total = x[t + 1].sum() + means[t + 1].sum() + covs[t + 1].sum()
-        if not math.isfinite(total + jc[t] + js[t] + vfe[t]):
-            raise stop(t, _non_finite(u, x[t + 1], means[t + 1], covs[t + 1], jc[t], vfe[t]))
-        us[t], ks[t] = u, k
+        # finite, tested above; the control costs are tested in one batch below)
+        total = x_next.sum() + post[0].sum() + post[1].sum()
+        if not math.isfinite(total + js[t] + post[2]):
+            raise stop(t, _non_finite(u, x_next, post[0], post[1], 0.0, post[2]))
         t_solve[t], gaps[t], nodes[t] = plan.solve_time_s, plan.gap, plan.nodes
         statuses[t] = plan.status
+    jc = control_costs(T)  # J_c(x_{t+1}, u_t)
+    if not np.all(np.isfinite(jc)):
+        raise stop(T, "")
     return Run(
         planner=planner.name,
         seed=int(seed),

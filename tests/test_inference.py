@@ -122,3 +122,43 @@ def test_belief_symmetrises_within_tolerance_exactly_as_before():
     assert not b.cov.flags.writeable and not b.mean.flags.writeable
     tiny = 1e-30 * cov  # scale does not matter: the tolerance is relative
     np.testing.assert_array_equal(Belief(np.zeros(4), tiny).cov, tiny)
+
+
+@pytest.mark.parametrize("rows", [(0, 1), (1, 3), (2, 0)])
+def test_structured_update_equals_the_general_update(paper, rows):
+    """update_selected (C a row selection, R diagonal) against update with C and R as
+    matrices, on random beliefs: the same Joseph form, so equal to rounding."""
+    from scc_opt.inference import selected_rows, update_selected
+
+    rng = np.random.default_rng(7)
+    C = np.zeros((2, 4))
+    C[0, rows[0]] = C[1, rows[1]] = 1.0
+    assert selected_rows(C) == rows
+    for _ in range(25):
+        Wp = random_spd(rng, 4) * 10.0 ** rng.uniform(-4, 4)
+        mp = rng.standard_normal(4) * 100
+        y = C @ mp + rng.standard_normal(2)
+        r_var = 10.0 ** rng.uniform(-4, 2, size=2)
+        m, W, F = update_selected(mp, Wp, rows, r_var, y)
+        m0, W0, F0 = update(mp, Wp, C, np.diag(r_var), y)
+        scale = np.abs(W0).max()
+        np.testing.assert_allclose(m, m0, rtol=1e-12, atol=1e-12 * np.abs(m0).max())
+        np.testing.assert_allclose(W, W0, rtol=1e-10, atol=1e-12 * scale)
+        np.testing.assert_allclose(F, F0, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(W, W.T)
+        assert np.all(np.linalg.eigvalsh(W) > 0)
+
+
+def test_selected_rows_refuses_a_general_measurement_matrix():
+    from scc_opt.inference import selected_rows
+
+    assert selected_rows(np.array([[1.0, 0, 0, 0], [0, 0.5, 0, 0]])) is None
+    assert selected_rows(np.array([[1.0, 1.0, 0, 0], [0, 1.0, 0, 0]])) is None
+    assert selected_rows(np.eye(4)[[3, 1]]) == (3, 1)
+
+
+def test_structured_update_raises_on_a_non_pd_innovation():
+    from scc_opt.inference import update_selected
+
+    with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
+        update_selected(np.zeros(4), -np.eye(4), (0, 1), np.array([1e-3, 1e-3]), np.zeros(2))

@@ -127,6 +127,17 @@ def test_a_non_finite_value_stops_the_run_naming_step_and_planner(paper, u, k, p
     assert f"step {e.step} (planner 'aif-one-step', seed 2)" in str(e)
 
 
+def test_an_overflowing_control_cost_is_reported_at_its_own_step(paper):
+    """J_c is computed in one batch: u = 1e160 at step 4 overflows u' R u there, and the
+    run still stops naming step 4 and the control cost, whatever fails after it."""
+    from scc_opt.errors import SimulationError
+
+    planner = _sabotaged(paper, step=4, u=[1e160, 0.0])
+    with pytest.raises(SimulationError, match="control cost is not finite") as exc:
+        simulate(paper, planner, seed=2, steps=10)
+    assert exc.value.step == 4
+
+
 def test_simulation_error_survives_a_worker_process():
     import pickle
 
