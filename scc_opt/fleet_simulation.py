@@ -30,7 +30,8 @@ import numpy as np
 
 from .errors import ConfigError, SimulationError
 from .fleet import Fleet
-from .inference import Belief, predict, update
+from .inference import Belief, predict, selected_rows
+from .simulation import batch_control_costs, measurement_update
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
 __all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]
@@ -202,6 +203,7 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
     # a position-dependent channel is evaluated every slot (R(k, x) at the true state for
     # y and J_s, at the predicted mean for the filter); a constant one once per k value
     varying = [sc.sensing.varying for sc in uavs]
+    sel_rows = [selected_rows(sc.dynamics.C) for sc in uavs]  # as simulate's update
     for i, sc in enumerate(uavs):
         x[0, i], means[0, i], covs[0, i] = sc.x0, sc.x0, sc.W0
 
@@ -240,7 +242,7 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
             k = int(k_all[i])
             x[t + 1, i] = A @ x[t, i] + B @ u + w[i][t]
             err = x[t + 1, i] - x_des[i][t + 1]
-            jc[t, i] = float(err @ Qg[i] @ err + u @ Rg[i] @ u)
+            jc[t, i] = float(batch_control_costs(err[None], u[None], Qg[i], Rg[i])[0])
             m_pred, W_pred = predict(means[t, i], covs[t, i], A, B, u, Q)
             if k == 0:  # not measured in this slot
                 means[t + 1, i], covs[t + 1, i] = m_pred, W_pred
@@ -249,20 +251,20 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
                     xt = x[t + 1, i]  # at the predicted mean (design.md, "Channel models")
                     js_k = float(sc.sensing_cost(k, xt))
                     r_std = sc.sensing.R_chol_diag(k, xt)
-                    R_k = sc.sensing.R(k, m_pred)
+                    r_var = sc.sensing.variances(k, m_pred)
                 else:
                     if k not in per_k[i]:
                         per_k[i][k] = (
                             float(sc.sensing_cost(k)),
-                            sc.sensing.R(k),
+                            np.diag(sc.sensing.R(k)),
                             sc.sensing.R_chol_diag(k),
                         )
-                    js_k, R_k, r_std = per_k[i][k]
+                    js_k, r_var, r_std = per_k[i][k]
                 js[t, i] = js_k
                 ys[t, i] = C @ x[t + 1, i] + r_std * e[i][t]
                 try:
-                    means[t + 1, i], covs[t + 1, i], vfe[t, i] = update(
-                        m_pred, W_pred, C, R_k, ys[t, i]
+                    means[t + 1, i], covs[t + 1, i], vfe[t, i] = measurement_update(
+                        m_pred, W_pred, C, sel_rows[i], r_var, ys[t, i]
                     )
                 except (np.linalg.LinAlgError, ValueError):
                     raise stop(t, f"UAV {i}: the Kalman update failed") from None

@@ -176,9 +176,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
 
     def control_costs(n: int) -> np.ndarray:
         """J_c(x_{t+1}, u_t) of the first ``n`` steps, in one batch."""
-        err = x[1 : n + 1] - x_des[1 : n + 1]
-        u = us[:n]
-        return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
+        return batch_control_costs(x[1 : n + 1] - x_des[1 : n + 1], us[:n], Qg, Rg)
 
     def stop(t: int, what: str):
         # a control cost is checked in one batch, so an earlier non-finite one is the
@@ -228,10 +226,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             js[t], r_var, r_std = per_k[k]
             ys[t] = (C @ x_next if sel is None else x_next[sel]) + r_std * e[t]
         try:
-            if rows is None:
-                post = update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), ys[t])
-            else:
-                post = update_selected(m_pred, W_pred, rows, r_var, ys[t])
+            post = measurement_update(m_pred, W_pred, C, rows, r_var, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
         means[t + 1], covs[t + 1], vfe[t] = post
@@ -264,6 +259,20 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         nodes=nodes,
         snr=snr,
     )
+
+
+def batch_control_costs(err: np.ndarray, u: np.ndarray, Qg, Rg) -> np.ndarray:
+    """``J_c = err' Q_goal err + u' R_goal u`` per row of ``err`` (T, 4) and ``u`` (T, 2)
+    (shared by the single-UAV and the fleet loops, so their numbers agree bit for bit)."""
+    return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
+
+
+def measurement_update(m_pred, W_pred, C, rows, r_var, y):
+    """The Kalman update of a step with ``R = diag(r_var)``: :func:`update_selected` when
+    ``C`` selects the states ``rows`` (:func:`selected_rows`), :func:`update` otherwise."""
+    if rows is None:
+        return update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), y)
+    return update_selected(m_pred, W_pred, rows, r_var, y)
 
 
 def _non_finite(u, x, m, W, jc, vfe) -> str:

@@ -355,3 +355,50 @@ def test_kkt_certified_decides_as_kkt_residual(paper):
         U[0] = bad
         with np.errstate(all="ignore"):  # as in the control loop
             assert not kkt_certified(data, U) and not kkt_residual(data, U) <= 1e-9
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1e-3, 1.0, 1e6])
+def test_unconstrained_woodbury_step_equals_the_dense_form(paper, scale):
+    """The unconstrained efe step that never forms H (Woodbury on H0): u, the residual it
+    certifies with and the objective against the dense form in plain numpy."""
+    rng = np.random.default_rng(11)
+    N = 8
+    planner = make(paper, horizon=N)
+    cq = planner.control.exact.cq
+    for step in (0, 5, 40):
+        b = random_belief(rng, paper, step)
+        W = scale * np.array(b.cov)
+        H, f, Phi, _ = dense_qp(paper, b.mean, W, step, N)
+        u_ref = np.linalg.solve(H, -f)
+        xd = planner.control.desired.window(step)
+        u, res, obj, Pm = cq.free_solution(b.mean, W, xd)
+        np.testing.assert_allclose(u, u_ref, rtol=1e-8, atol=1e-10 * np.abs(u_ref).max())
+        np.testing.assert_allclose(res, np.linalg.norm(H @ u + f), atol=1e-9 * np.abs(f).max())
+        assert res <= 1e-9 * max(1.0, np.abs(f).max())
+        # objective 1/2 u'Hu + f'u + 1/2 r' Sigma^-1 r, Sigma = C0 + Phi W Phi'
+        r = Phi @ b.mean - paper.desired(np.arange(step + 1, step + N + 1)).ravel()
+        Sigma = np.linalg.inv(cq.C0i) + Phi @ W @ Phi.T
+        const = 0.5 * r @ np.linalg.solve(Sigma, r)
+        obj_ref = 0.5 * u_ref @ H @ u_ref + f @ u_ref + const
+        np.testing.assert_allclose(obj, obj_ref, rtol=1e-8, atol=1e-9 * abs(const))
+        np.testing.assert_allclose(Pm, Phi @ b.mean, rtol=1e-13)
+        np.testing.assert_allclose(r, Pm - xd.ravel(), rtol=1e-12, atol=1e-9)
+
+
+def test_a_failed_fast_certificate_falls_back_to_the_formed_qp(paper, monkeypatch):
+    """When the fast step's residual does not certify, the loop checks the formed QP: the
+    plan is still optimal (the point is) and equals the dense solution."""
+    planner = make(paper, horizon=6)
+    backend = planner.control.backend
+    real = backend.cq.free_solution
+
+    def bad_residual(m, W, xd):
+        u, _, obj, Pm = real(m, W, xd)
+        return u, float("nan"), obj, Pm
+
+    monkeypatch.setattr(backend.cq, "free_solution", bad_residual)
+    b = Belief(np.array(paper.x0), np.array(paper.W0))
+    plan = planner.plan(b, 0)
+    assert plan.status == "optimal"
+    ref = dense_solution(paper, b.mean, np.array(b.cov), 0, 6)
+    np.testing.assert_allclose(plan.u_sequence, ref, rtol=1e-8, atol=1e-10 * np.abs(ref).max())

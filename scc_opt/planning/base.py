@@ -198,6 +198,8 @@ class Planner(ABC):
         ``[0, MAX_STEP]``; returns the step as an int."""
         if not isinstance(belief, Belief):
             raise ConfigError(f"expected a Belief, got {type(belief).__name__}", "belief")
+        if type(step) is int and 0 <= step <= MAX_STEP:  # the closed loop's case
+            return step
         return as_int("step", step, minimum=0, maximum=MAX_STEP)
 
     def checked(self, plan: Plan, step: int) -> Plan:

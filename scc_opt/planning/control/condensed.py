@@ -26,6 +26,8 @@ carries ``c' u_prev``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg as sla
 from scipy.linalg.lapack import dposv, dpotrf
@@ -88,6 +90,22 @@ class CondensedQP:
             self._K0T = np.ascontiguousarray(self.K0.T)
             # one product with r gives G' C0^-1 r, Phi' C0^-1 r and C0^-1 r
             self._Tr = np.vstack([self.C0iG.T, self.C0iPhi.T, self.C0i])
+            # the unconstrained solve by Woodbury on H0 (``free_solution``): with
+            # Z = H0^-1 K0' and E = P0 - K0 Z, u = -H0^-1 g0 - Z B (K0 H0^-1 g0 - a),
+            # B = (W^-1 + E)^-1; its rows by r: -H0^-1 G'C0^-1, K0 H0^-1 G'C0^-1 - Phi'C0^-1
+            H0 = 0.5 * (self.H0 + self.H0.T)
+            H0i = np.linalg.inv(H0)
+            H0i = 0.5 * (H0i + H0i.T)
+            self._H0 = H0
+            self._Z = H0i @ self._K0T  # (2N, 4)
+            E = self.P0 - self.K0 @ self._Z
+            self._E = 0.5 * (E + E.T)  # >= 0: H >= R_blk > 0 for every W
+            P0 = 0.5 * (self.P0 + self.P0.T)
+            self._EP0 = np.stack([self._E, P0])  # both congruences by c in one product
+            Y = H0i @ self.C0iG.T  # H0^-1 G' C0^-1 (2N, 4N)
+            self._Tfree = np.vstack(
+                [-Y, self.K0 @ Y - self.C0iPhi.T, self.C0iG.T, self.C0iPhi.T, self.C0i]
+            )
         else:
             self.Qblk = Qblk
             self.QG = Qblk @ G
@@ -178,6 +196,52 @@ class CondensedQP:
             if self._Bxd is not None:  # dx rows: x_des moved to the right-hand side
                 b += self._Bxd @ xd.ravel()
         return CondensedData(H, f, const, self.A, b, Pm)
+
+    def free_solution(self, m, W, xd):
+        r"""The unconstrained ``efe`` optimum without forming ``H`` (design.md, "The
+        condensed QP") -> ``(u (2N,), residual, objective, free_mean (4N,))``.
+
+        With ``W = c c'``, ``B = (W^{-1} + E)^{-1} = c (I + c' E c)^{-1} c'`` and
+        ``D = (W^{-1} + P_0)^{-1} = c (I + c' P_0 c)^{-1} c'`` (two 4x4 Cholesky solves):
+
+        .. math::
+
+            u = -H_0^{-1} g_0 - Z B (K_0 H_0^{-1} g_0 - a), \qquad
+            \rho = H u + f = H_0 u + g_0 - K_0^\top D (K_0 u + a),
+
+        the second the stationarity residual with ``H = H_0 - K_0' D K_0`` and
+        ``f = g_0 - K_0' D a`` applied as products (``residual = |rho|_2``, at least the
+        ``|rho|_inf`` that :func:`kkt_certified` tests, so ``residual <= tol`` certifies),
+        and the objective
+        ``1/2 (u' rho + g_0' u - a' D (K_0 u + a) + r' C_0^{-1} r)``. Equal to
+        :meth:`fill` plus a Cholesky solve, to rounding (tests/test_qp.py); for
+        ``certainty_equivalent`` use :meth:`fill`.
+        """
+        nu = self.nu
+        Pm = self.Phi @ m  # the planned mean's free part Phi m (4N,)
+        r = Pm - xd.ravel()  # Phi m - X_des
+        T = self._Tfree @ r
+        ny0, e4 = T[:nu], T[nu : nu + NX]  # -H0^-1 g0, K0 H0^-1 g0 - a
+        g0 = T[nu + NX : 2 * nu + NX]
+        a = T[2 * nu + NX : 2 * nu + 2 * NX]
+        C0ir = T[2 * nu + 2 * NX :]
+        c, info = dpotrf(W, lower=1, clean=1)  # W = c c'
+        if info:
+            c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
+        cT = c.T
+        Mb, Md = cT @ self._EP0 @ c + self._I4  # I + c' E c and I + c' P0 c, both >= I
+        _, p, info = dposv(Mb, cT @ e4, lower=1)
+        if info:  # only with non-finite entries; as numpy.linalg
+            p = np.linalg.solve(Mb, cT @ e4)
+        u = ny0 - self._Z @ (c @ p)  # -H0^-1 g0 - Z B e4
+        t4 = self.K0 @ u + a
+        _, q, info = dposv(Md, cT @ t4, lower=1)
+        if info:
+            q = np.linalg.solve(Md, cT @ t4)
+        Dt = c @ q  # D (K0 u + a)
+        rho = self._H0 @ u + g0 - self._K0T @ Dt  # H u + f
+        obj = 0.5 * float(u @ (rho + g0) - a @ Dt + r @ C0ir)
+        return u, math.sqrt(float(rho @ rho)), obj, Pm
 
     def objective(self, data: CondensedData, U, Hu=None) -> float:
         """``1/2 U'HU + f'U + const`` at ``U``; ``Hu``, if given, is ``H @ U`` (2N,)."""

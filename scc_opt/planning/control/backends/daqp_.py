@@ -4,8 +4,9 @@ design.md, sections "The condensed QP" and "Backends". Each step fills the conde
 ``min 1/2 U'HU + f'U s.t. A U <= b`` from the belief and hands it to ``daqp.solve``; the
 active set of the previous plan warm-starts the next (``sense = 1`` on the rows active
 before; reset at the start of every run). Without inequality rows the QP is one linear
-solve: a Cholesky factorisation of ``H`` (kept while ``H`` does not change, which is always
-for ``certainty_equivalent``).
+solve: for ``efe`` the Woodbury step of :meth:`CondensedQP.free_solution` on the
+prefactored ``H0`` (``H`` is never formed unless its certificate fails), for
+``certainty_equivalent`` one affine map (``H`` constant, inverted once).
 
 DAQP exit flags map to our statuses: 1 and 2 (optimal, soft optimal) -> ``optimal``, -1
 -> ``infeasible``, -3 -> ``unbounded``, -4 -> ``max_iterations``, -2 -> ``cycling``, -5 ->
@@ -56,6 +57,9 @@ class DaqpBackend:
         self.problem = problem
         self.cq = CondensedQP(problem)
         self._m = self.cq.A.shape[0]
+        # unconstrained efe: solved by Woodbury on the prefactored H0, H never formed
+        self._free = self._m == 0 and problem.efe
+        self._no_duals = np.zeros(0)
         self._blower = np.full(self._m, -1e30)
         # tight primal tolerance: the KKT certificate allows 1e-9 relative
         self._settings = {
@@ -69,6 +73,7 @@ class DaqpBackend:
         self._sense = np.zeros(self._m, dtype=np.int32)
         self._affine = None  # ce: u = -H0^-1 f, built on first use
         self.last_data = self.last_Hu = None
+        self.last_residual = None  # |H u + f|_inf of the unconstrained efe fast path
 
     def _linear_solve(self, H, f):
         if not self.problem.efe:  # ce: H is constant, u = -H^-1 f is one affine map
@@ -80,15 +85,32 @@ class DaqpBackend:
         _, u, info = dposv(H, -f)
         return np.linalg.solve(H, -f) if info else u
 
+    def _solve_free(self, m, W, xd) -> QPSolution:
+        """The unconstrained ``efe`` step by :meth:`CondensedQP.free_solution`; the loop's
+        certificate reads ``last_residual`` (and fills the data only if that fails)."""
+        t0 = time.perf_counter()
+        u, res, obj, Pm = self.cq.free_solution(m, W, xd)
+        dt = time.perf_counter() - t0
+        self.last_data = self.last_Hu = None
+        self.last_residual = res
+        N = self.problem.N
+        means = (Pm + self.cq.G @ u).reshape(N, -1)
+        return QPSolution(
+            u.reshape(N, NU), means, "optimal", obj, dt, 0, violation=0.0, duals=self._no_duals
+        )
+
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
         data = self.cq.fill(m, W, xd, u_prev)
         return np.linalg.solve(data.H, -data.f).reshape(self.problem.N, NU)
 
     def solve(self, m, W, xd, u_prev) -> QPSolution:
+        if self._free:
+            return self._solve_free(m, W, xd)
         t0 = time.perf_counter()
         data = self.cq.fill(m, W, xd, u_prev)
         t_fill = time.perf_counter() - t0
         self.last_data = data  # reused by the KKT certificate of the control loop
+        self.last_residual = None
         self.last_Hu = None  # H @ u of the returned point, where computed here
         N = self.problem.N
         t0 = time.perf_counter()
