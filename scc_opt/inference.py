@@ -244,7 +244,8 @@ def update_selected(
     K = WC @ Si  # K = W- C' S^-1
     m = m_pred + K @ r
     X = W_pred - K @ WC.T  # (I - K C) W-
-    W = X - (X[:, sel] - K * np.array([r1, r2])) @ K.T  # X (I - K C)' + K R K' (Joseph)
+    rv = r_var if type(r_var) is np.ndarray else np.array([r1, r2])
+    W = X - (X[:, sel] - K * rv) @ K.T  # X (I - K C)' + K R K' (Joseph)
     W = 0.5 * (W + W.T)
     e1, e2 = r.tolist()  # r' S^-1 r of the 2x2 inverse above, in Python floats
     quad = (s22 * e1 * e1 + s11 * e2 * e2) / det + 2.0 * b * e1 * e2
