@@ -33,6 +33,9 @@ from ..sensing.information import CSTEP
 
 __all__ = ["FleetObjective", "SepTerms"]
 
+# ``s`` of a measurement known exactly (its variance 1 / (a s) far below any covariance)
+_KNOWN = 1e14
+
 
 class SepTerms:
     """Chords of ``J`` on one-step-wide intervals for U UAVs: ``mask``, ``slope``,
@@ -201,8 +204,76 @@ class FleetObjective:
         H = 0.5 * (H + H.transpose(0, 2, 1))
         return f.real[:, 0].copy(), g.real[:, 0].copy(), H
 
+    # ------------------------------------------------------------------ curvature
+    def trace_slope_bound(self, Ws, kl, kh):
+        r"""Upper bounds of the trace part's slope ``-dT_i/ds_{i,j}`` over the box
+        ``[kl, kh]`` (M, N) (``kl = 0``: the skip is possible, ``kh = 0``: skipped): ``(ap,
+        D)`` (M, N) with
+
+        .. math::
+
+            -\partial T_i / \partial s_{i,j} \le \min(ap_{i,j}, 1 / s_{i,j})\, D_{i,j}
+            \quad\text{at every } s \text{ of the box},
+
+        ``ap = a_j e' \bar P_j e`` and ``D = \sum_{\tau \ge j} tr(\Gamma_\tau (\bar P_\tau -
+        \underline P^{(j)}_\tau))``: ``\bar P`` the covariances of the box's
+        least-information corner (every coordinate at ``kl``, skipped where ``kl = 0``),
+        ``\underline P^{(j)}`` those of its most-information corner (at ``kh``) with ``r_j``
+        (the state the subcarriers measure, ``e``) known exactly at slot ``j``. Proof
+        (design.md, "Fleet"): the slope is ``a_j \sum_{\tau \ge j} b_\tau' \Gamma_\tau
+        b_\tau`` with ``b_\tau = Cov(x_\tau, r_j | y_{1..\tau})`` (the reverse-mode
+        gradient of :meth:`fg`); Gaussian conditioning gives ``b b' = v (P_\tau -
+        P^{(j)}_\tau)`` with ``v = Var(r_j | y_{1..\tau}) \le e' P_j e \le 1 / (a_j s_j)``;
+        and by the monotonicity of the Riccati recursion (more information never raises a
+        covariance) ``P_\tau \le \bar P_\tau`` and ``P^{(j)}_\tau \ge \underline
+        P^{(j)}_\tau``."""
+        kl = np.asarray(kl, dtype=float)
+        kh = np.asarray(kh, dtype=float)
+        M, N = kl.shape
+        skip = kl <= 0
+        s = np.where(skip, 1.0, kl) ** 2
+        _, Ps = self.forward(Ws, s[:, None, :], skip[:, None, :] if skip.any() else None, keep=True)
+        tr = np.stack([(self.gammas[:, t] * Ps[t]).sum(axis=(1, 2)) for t in range(N)], 1)
+        tail = np.cumsum(tr[:, ::-1], axis=1)[:, ::-1]
+        pe = np.stack([Ps[t][:, self.ik, self.ik] for t in range(N)], 1)
+        # most-information corner, schedule j with r_j known (a measurement of infinite
+        # precision): one batched recursion over the N schedules of every UAV
+        skh = kh <= 0
+        Sh = np.repeat((np.where(skh, 1.0, kh) ** 2)[:, None, :], N, axis=1)  # (M, N, N)
+        Sh[:, np.arange(N), np.arange(N)] = _KNOWN
+        skh3 = np.repeat(skh[:, None, :], N, axis=1)
+        skh3[:, np.arange(N), np.arange(N)] = False
+        _, Ph = self.forward(Ws, Sh, skh3 if skh3.any() else None, keep=True)
+        trh = np.stack(
+            [(np.repeat(self.gammas[:, t], N, axis=0) * Ph[t]).sum(axis=(1, 2)) for t in range(N)],
+            1,
+        ).reshape(M, N, N)  # [i, j, tau]
+        mask = np.arange(N)[None, :] >= np.arange(N)[:, None]  # tau >= j
+        tail_h = (trh * mask[None]).sum(axis=2)
+        return self.a * pe, np.maximum(tail - tail_h, 0.0)
+
+    def curvature_gap(self, Ws, kl, kh):
+        r"""``gamma`` (M, N) such that ``F_i(k) = f_i(k^2)`` plus ``\sum_j gamma_j (k_j -
+        k_{l,j})^2``-type terms is convex on the box: the least ``gamma_j >= 0`` with
+        ``-\partial T/\partial s_j \le \alpha + \beta / k_j^2 + \gamma_j`` at every point
+        of the box, from :meth:`trace_slope_bound` (``inf`` where ``kl < 1``). The
+        k-Hessian of ``F_i`` is ``4 D H_s D + diag(2 g_T + 2 alpha + 2 beta / k^2)``,
+        ``H_s`` PSD (``T`` is convex in ``s``), so ``F_i(k) - \sum_j \gamma_j (k_j -
+        k_{l,j}) (k_{h,j} - k_j)`` is convex on the box and below ``F_i`` there."""
+        kl = np.asarray(kl, dtype=float)
+        kh = np.asarray(kh, dtype=float)
+        ap, tail = self.trace_slope_bound(Ws, kl, kh)  # tail: the D of that method
+        al, be = self.alpha[:, None], self.beta[:, None]
+        lo = np.maximum(kl, 1.0)
+        hi = np.maximum(kh, lo)
+        # sup over the box of min(ap, 1/k^2) tail - alpha - beta/k^2 <= either sup
+        g1 = ap * tail - al - be / hi**2
+        g2 = np.where(tail >= be, (tail - be) / lo**2, (tail - be) / hi**2) - al
+        gam = np.maximum(0.0, np.minimum(g1, g2))
+        return np.where(kl >= 1, gam, np.inf)
+
     # ------------------------------------------------------------------ k coordinates
-    def k_relaxed(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+    def k_relaxed(self, Ws, k, kl, kh, skip=None, shift=None, chords=None, exact=None, gam=None):
         r"""The relaxation in ``k`` on the box ``[kl, kh]`` (design.md, "Fleet"): every
         argument (M, N), ``k`` real or complex (B = 1 schedule per UAV). Returns ``f`` (M,)
         and ``g`` (M, N) of
@@ -219,6 +290,8 @@ class FleetObjective:
         """
         w = kl + kh
         q = w * k - kl * kh
+        if exact is not None:
+            q = np.where(exact, k * k, q)
         Sq = q[:, None, :]
         sk = None if skip is None else skip[:, None, :]
         f, g = self.fg(Ws, Sq, sk)
@@ -228,7 +301,11 @@ class FleetObjective:
         if skip is not None:
             Jq, dJq = np.where(skip, 0.0, Jq), np.where(skip, 0.0, dJq)
         fT = f[:, 0] - Jq.sum(axis=1)
-        gT = (g[:, 0] - dJq) * w
+        gT = (g[:, 0] - dJq) * (w if exact is None else np.where(exact, 2 * k, w))
+        if exact is not None and gam is not None:
+            gm = np.where(exact, gam, 0.0)
+            fT = fT - (gm * (k - kl) * (kh - k)).sum(axis=1)
+            gT = gT - gm * (w - 2 * k)
         ks = k if skip is None else np.where(skip, 1.0, k)
         Jk = self.J((ks**2)[:, None, :])[:, 0]
         dJk = (self.alpha[:, None] - self.beta[:, None] / ks**2) * 2 * ks
@@ -245,7 +322,7 @@ class FleetObjective:
             Jk, dJk = np.where(skip, 0.0, Jk), np.where(skip, 0.0, dJk)
         return fT + Jk.sum(axis=1), gT + dJk
 
-    def k_relaxed_h(self, Ws, k, kl, kh, skip=None, shift=None, chords=None):
+    def k_relaxed_h(self, Ws, k, kl, kh, skip=None, shift=None, chords=None, exact=None, gam=None):
         """:meth:`k_relaxed` with the Hessian (M, N, N) by complex step (one batched call:
         the N perturbed schedules of every UAV are passed as separate UAV rows)."""
         M, N = k.shape
@@ -262,6 +339,8 @@ class FleetObjective:
             rep(skip),
             rep(shift),
             rep(chords),
+            rep(exact),
+            rep(gam),
         )
         H = (gc.imag / CSTEP).reshape(M, N, N)
         H = 0.5 * (H + H.transpose(0, 2, 1))

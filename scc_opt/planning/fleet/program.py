@@ -56,6 +56,8 @@ from .objective import FleetObjective
 __all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
 
 FLEET_INTEGER_MODES = ("round", "exact")
+# widest k-interval on which the relaxation in k tries the curvature certificate
+_CURV_WIDTH = 12
 
 
 def slot_coupling(M: int, N: int, budget: float) -> Coupling:
@@ -189,6 +191,11 @@ class FleetSensing:
         # relative gap at which a relaxation stops: tight for the search; for "round" the
         # relaxation only gives the start and the reported bound
         self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol)) if integer == "exact" else 1e-7
+        # which coordinates the relaxation in k takes at k^2 (_curvature_choice): "auto"
+        # (where that is the tighter), "certified" (only where the box certifies
+        # convexity), "all" (every candidate) or "off" (the secant everywhere); every
+        # choice gives a certified bound
+        self.curvature = "auto" if self.integer == "exact" else "off"
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -271,18 +278,52 @@ class FleetSensing:
         k0 = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
         k = _feasible_start(k0, lo, Crow, rhs)
         fixed = hi <= lo
+        exact, gam = self._curvature_choice(Ws, k, kl, kh, Kl, Kh, fixed, sk)
 
         def evaluate(kvec, hess):
             k2 = kvec.reshape(M, N)
             if not hess:
-                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords)
+                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords, exact, gam)
                 return float(f.sum()), None, None
-            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords)
+            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords, exact, gam)
             return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), _block_hessian(Hb, fixed)
 
         k, best_lb, status, mu = self._projected_newton(evaluate, k, lo, hi, fixed, Crow, rhs, mu0)
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
+
+    def _curvature_choice(self, Ws, k, kl, kh, Kl, Kh, fixed, sk):
+        """Per coordinate of the relaxation in ``k``: ``exact`` (M, N), the coordinates
+        where ``T_i`` is taken at ``k^2`` itself with the convexifying term ``gam`` (M, N)
+        of :meth:`FleetObjective.curvature_gap` (0 where the box certifies convexity),
+        instead of at the secant ``q(k)``; (None, None) if there are none. A coordinate
+        takes ``k^2`` where ``gam`` is below the slope ``-dT/ds`` at the start point ``k``
+        (the secant loses about that slope times ``(k - k_l)(k_h - k)``, the other about
+        ``gam`` times the same); either choice gives a valid bound."""
+        if self.curvature == "off":
+            return None, None
+        M, N = self.M, self.N
+        kl2, kh2 = kl.reshape(M, N), kh.reshape(M, N)
+        # the certificate is loose on wide intervals (design.md): only narrow ones qualify
+        width = kh2 - kl2
+        cand = (kl2 >= 1) & (width >= 2) & (width <= _CURV_WIDTH) & ~fixed.reshape(M, N)
+        if not cand.any():
+            return None, None
+        gam = self.obj.curvature_gap(Ws, np.where(kh2 == 0, 0.0, kl2), kh2)
+        gam = np.where(cand, gam, np.inf)
+        if self.curvature == "certified":
+            exact = cand & (gam <= 0.0)
+        elif self.curvature == "all":
+            exact = cand
+        else:
+            k2 = k.reshape(M, N)
+            S = (k2**2)[:, None, :]
+            _, g = self.obj.fg(Ws, S, None if sk is None else sk[:, None, :])
+            slope = -(g[:, 0] - (self.obj.alpha[:, None] - self.obj.beta[:, None] / k2**2))
+            exact = cand & (gam < slope)
+        if not exact.any():
+            return None, None
+        return exact, np.where(exact, gam, 0.0)
 
     def _node_data(self, kl, kh):
         """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
