@@ -109,13 +109,15 @@ def test_every_node_bound_is_below_the_node_optimum(curvature, allow_skip):
             assert lb <= best + 1e-9 * max(1.0, abs(best)), (kl, kh, lb, best)
 
 
-@pytest.mark.parametrize("curvature", ["auto", "all"])
-def test_exact_with_the_certificate_equals_brute_force(curvature):
+@pytest.mark.parametrize(
+    "curvature, branching", [("auto", "error"), ("all", "error"), ("auto", "fractional")]
+)
+def test_exact_with_the_certificate_equals_brute_force(curvature, branching):
     rng = np.random.default_rng(23)
     K, N = 6, 2
     for _ in range(4):
         fl, prog = _program(2, N, K, 8, tol=1e-10, node_limit=10**5)
-        prog.curvature = curvature
+        prog.curvature, prog.branching = curvature, branching
         Ws = [random_spd(rng, 4, scale=rng.uniform(1e-2, 1.0)) for _ in range(2)]
         best = _node_optimum(prog, Ws, np.ones(2 * N), np.full(2 * N, float(K)))
         res = prog.solve(Ws)

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,8 @@ from .objective import FleetObjective
 __all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
 
 FLEET_INTEGER_MODES = ("round", "exact")
+# nodes between two runs of a relaxation that has stopped winning (FleetSensing.relax)
+_PROBE = 8
 # widest k-interval on which the relaxation in k tries the curvature certificate
 _CURV_WIDTH = 12
 
@@ -196,6 +199,7 @@ class FleetSensing:
         # convexity), "all" (every candidate) or "off" (the secant everywhere); every
         # choice gives a certified bound
         self.curvature = "auto" if self.integer == "exact" else "off"
+        self.branching = "error"  # or "fractional" (the most fractional sqrt(s))
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -206,6 +210,8 @@ class FleetSensing:
         self._mu_s = np.zeros(self.N)
         self._prev = None
         self._prev_s = None
+        self._wins = deque(maxlen=_PROBE)
+        self._nrelax = 0
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
@@ -235,14 +241,28 @@ class FleetSensing:
         seconds)``: the larger of the two relaxations' bounds (in ``k``, module docstring,
         and in ``s``); ``s`` the point of the one in ``k`` (0 on skipped coordinates).
         When the point in ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it
-        is the continuous optimum, and the relaxation in ``k`` is skipped."""
-        s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
-        if not math.isfinite(lb_s):
-            return s_s, lb_s, st_s, dt_s
-        use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
-        if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
-            return s_s, lb_s, st_s, dt_s
+        is the continuous optimum, and the relaxation in ``k`` is skipped.
+
+        Within one search, a relaxation that has not given the larger bound on any of the
+        last nodes where both ran is skipped, except on every ``_PROBE``-th node (on
+        fleet-4 at ``M = 4`` the one in ``k`` wins at every node, at ``M = 2`` mostly the
+        one in ``s``): the bound is then the other one's, as certified."""
+        self._nrelax += 1
+        probe = self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
+        if probe or "s" in self._wins:
+            s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
+            if not math.isfinite(lb_s):
+                return s_s, lb_s, st_s, dt_s
+            use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
+            if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
+                return s_s, lb_s, st_s, dt_s
+            if not (probe or "k" in self._wins):
+                return s_s, lb_s, st_s, dt_s
+        else:
+            return self._relax_k(Ws, kl, kh, s0, mu0)
         s_k, lb_k, st_k, dt_k = self._relax_k(Ws, kl, kh, s0, mu0)
+        if math.isfinite(lb_k):
+            self._wins.append("s" if lb_s > lb_k else "k")
         return s_k, max(lb_s, lb_k), st_k, dt_s + dt_k
 
     def _relax_k(self, Ws, kl, kh, s0=None, mu0=None):
@@ -324,6 +344,25 @@ class FleetSensing:
         if not exact.any():
             return None, None
         return exact, np.where(exact, gam, 0.0)
+
+    def _score(self, Ws):
+        """Branching score of a node's coordinates: the secant's error ``-dT/ds (q(k) -
+        k^2) = -dT/ds (k - k_l)(k_h - k)`` at the relaxed point (what the relaxation in
+        ``k`` loses there), plus the distance to the nearest integer as a tie-break."""
+        M, N = self.M, self.N
+
+        def score(s, kl, kh):
+            k = np.sqrt(np.maximum(s, 0.0))
+            kk = np.maximum(k, 1.0).reshape(M, N)
+            skip = (s <= 0).reshape(M, N)
+            _, g = self.obj.fg(Ws, (kk**2)[:, None, :], skip[:, None, :] if skip.any() else None)
+            slope = -(g[:, 0] - (self.obj.alpha[:, None] - self.obj.beta[:, None] / kk**2))
+            slope = np.where(skip, 0.0, np.maximum(slope, 0.0)).reshape(-1)
+            err = slope * np.maximum(k - kl, 0.0) * np.maximum(kh - k, 0.0)
+            frac = k - np.floor(k)
+            return err + 1e-9 * np.minimum(frac, 1 - frac)
+
+        return score
 
     def _node_data(self, kl, kh):
         """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
@@ -555,6 +594,8 @@ class FleetSensing:
             s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
         # "round" takes the relaxation in k alone (its point starts the rounding, its bound
         # is the reported one); "exact" the larger of both bounds at every node
+        self._wins.clear()
+        self._nrelax = 0
         relax = self.relax if self.integer == "exact" else self._relax_k
         s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
@@ -586,6 +627,7 @@ class FleetSensing:
                 t_start=t_start,
                 three_way=True,
                 solve_time=solve_time,
+                branch_score=None if self.branching == "fractional" else self._score(Ws),
             )
             k, fk, bound, status, nodes, solve_time = (
                 bb.k,

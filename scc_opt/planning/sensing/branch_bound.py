@@ -60,8 +60,11 @@ def branch_and_bound(
     three_way: bool = True,
     nodes: int = 1,
     solve_time: float = 0.0,
+    branch_score=None,
 ) -> BranchAndBoundResult:
-    """Search from the root ``(s_root, bound_root)`` and ``incumbent = (k, f)``."""
+    """Search from the root ``(s_root, bound_root)`` and ``incumbent = (k, f)``.
+    ``branch_score(s, kl, kh) -> (n,)``, if given, replaces the most-fractional rule: the
+    free coordinate of the largest score is branched."""
 
     def tol_abs(inc):
         return tol * max(1.0, abs(inc))
@@ -91,6 +94,8 @@ def branch_and_bound(
         freev = np.flatnonzero(kh > kl)
         frac = kr[freev] - np.floor(kr[freev])
         score = np.minimum(frac, 1 - frac) + 1e-9 * (kh[freev] - kl[freev])
+        if branch_score is not None:
+            score = np.asarray(branch_score(s, kl, kh), dtype=float)[freev] + 1e-12 * score
         tau = int(freev[int(np.argmax(score))])
         m = int(np.clip(math.floor(kr[tau] + 1e-12), kl[tau], kh[tau] - 1))
         if three_way and kh[tau] - kl[tau] > 1:
