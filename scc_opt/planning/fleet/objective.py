@@ -272,6 +272,106 @@ class FleetObjective:
         gam = np.maximum(0.0, np.minimum(g1, g2))
         return np.where(kl >= 1, gam, np.inf)
 
+    # ------------------------------------------------------------------ slot prices
+    def price_terms(self, mu, lo, hi, chords=None):
+        r"""The priced sensing cost of the Lagrangian relaxation of the slot rows
+        (design.md, "Fleet"): per coordinate ``phi(s) = J(s) + mu sqrt(s)`` on ``[lo, hi]``
+        (in ``s``; every argument (M, N), ``mu`` the slot price of the coordinate), and a
+        convex ``psi <= phi`` there. ``phi'' = beta / s^2 - mu / (4 s^{3/2})``, so ``phi`` is
+        convex up to ``c^2 = (4 beta / mu)^2`` and concave beyond: ``psi = phi`` up to a
+        point ``t``, then the tangent of ``phi`` at ``t``, with ``t`` (below the tangency
+        point of the line through ``(hi, phi(hi))``, found by bisection) such that that
+        tangent is at most ``phi(hi)``, hence below ``phi`` on ``[t, hi]`` (``phi`` minus
+        it is convex from 0 with slope 0 at ``t``, then concave down to a value ``>= 0`` at
+        ``hi``). On the ``chords`` coordinates (one-step intervals) ``psi`` is the chord of
+        ``phi`` through the two squares, exact at both. Returns ``t`` (inf where ``psi =
+        phi``) for :meth:`price_eval`."""
+        mu = np.asarray(mu, dtype=float)
+        al = np.broadcast_to(self.alpha[:, None], mu.shape)
+        be = np.broadcast_to(self.beta[:, None], mu.shape)
+        c2 = np.where(mu > 0, (4.0 * be / np.where(mu > 0, mu, 1.0)) ** 2, np.inf)
+        need = (hi > c2) & (hi > lo)
+        if chords is not None:
+            need = need & ~chords
+        t = np.full(mu.shape, np.inf)
+        if not need.any():
+            return t
+
+        def phi(x):
+            return al * x - be * np.log(x) + mu * np.sqrt(x)
+
+        def dphi(x):
+            return al - be / x + mu / (2.0 * np.sqrt(x))
+
+        B = np.where(need, hi, 1.0)
+        a_ = np.where(need, lo, 1.0)
+        b_ = np.where(need, np.minimum(c2, hi), 1.0)
+        # h(x) = phi(B) - (phi(x) + phi'(x)(B - x)) is decreasing on [lo, c^2]; keep h(a_)
+        # >= 0 with a margin for rounding
+        margin = 1e-12 * (1.0 + np.abs(phi(B)))
+        h_lo = phi(B) - phi(a_) - dphi(a_) * (B - a_)
+        for _ in range(60):
+            mid = 0.5 * (a_ + b_)
+            hm = phi(B) - phi(mid) - dphi(mid) * (B - mid)
+            up = hm >= margin
+            a_ = np.where(up, mid, a_)
+            b_ = np.where(up, b_, mid)
+        # h(lo) < margin: the tangent at lo passes above phi(hi); then psi is the chord
+        # through (lo, phi(lo)) and (hi, phi(hi)) (phi minus the chord is 0 at both ends,
+        # its slope at lo positive, convex then concave: >= 0), marked by t < 0
+        t = np.where(need, np.where(h_lo >= margin, a_, -1.0), np.inf)
+        return t
+
+    def price_eval(self, mu, s, t, lo, hi, chords=None):
+        """``psi - J`` (M, N) at ``s`` with its first and second derivatives, and the slot
+        use ``u`` (M, N): ``sqrt(s)``, or on the linear pieces the linearization
+        (:meth:`price_terms`; ``J`` itself is in :meth:`forward`)."""
+        al = self.alpha[:, None]
+        be = self.beta[:, None]
+
+        def phi(x):
+            return al * x - be * np.log(x) + mu * np.sqrt(x)
+
+        def dphi(x):
+            return al - be / x + mu / (2.0 * np.sqrt(x))
+
+        J0 = al * s - be * np.log(s)
+        dJ0 = al - be / s
+        d2J0 = be / s**2
+        rs = np.sqrt(s)
+        psi, dpsi = phi(s), dphi(s)
+        d2psi = be / s**2 - mu / (4.0 * s * rs)
+        u = rs
+        fin = np.isfinite(t)
+        if fin.any():
+            tan = fin & (t > 0)
+            ch = fin & (t < 0)
+            tt = np.where(tan, t, 1.0)
+            lin_t = tan & (s > tt)
+            psi = np.where(lin_t, phi(tt) + dphi(tt) * (s - tt), psi)
+            dpsi = np.where(lin_t, dphi(tt), dpsi)
+            d2psi = np.where(lin_t, 0.0, d2psi)
+            u = np.where(lin_t, np.sqrt(tt) + (s - tt) / (2.0 * np.sqrt(tt)), u)
+            if ch.any():
+                l0 = np.where(ch, lo, 1.0)
+                h0 = np.where(ch, hi, 2.0)
+                sl = (phi(h0) - phi(l0)) / (h0 - l0)
+                psi = np.where(ch, phi(l0) + sl * (s - l0), psi)
+                dpsi = np.where(ch, sl, dpsi)
+                d2psi = np.where(ch, 0.0, d2psi)
+                su = (np.sqrt(h0) - np.sqrt(l0)) / (h0 - l0)
+                u = np.where(ch, np.sqrt(l0) + su * (s - l0), u)
+        if chords is not None and chords.any():
+            l0 = np.where(chords, lo, 1.0)
+            h0 = np.where(chords, hi, 2.0)
+            sl = (phi(h0) - phi(l0)) / (h0 - l0)
+            psi = np.where(chords, phi(l0) + sl * (s - l0), psi)
+            dpsi = np.where(chords, sl, dpsi)
+            d2psi = np.where(chords, 0.0, d2psi)
+            su = (np.sqrt(h0) - np.sqrt(l0)) / (h0 - l0)
+            u = np.where(chords, np.sqrt(l0) + su * (s - l0), u)
+        return psi - J0, dpsi - dJ0, d2psi - d2J0, u
+
     # ------------------------------------------------------------------ k coordinates
     def k_relaxed(self, Ws, k, kl, kh, skip=None, shift=None, chords=None, exact=None, gam=None):
         r"""The relaxation in ``k`` on the box ``[kl, kh]`` (design.md, "Fleet"): every

@@ -200,6 +200,10 @@ class FleetSensing:
         # choice gives a certified bound
         self.curvature = "auto" if self.integer == "exact" else "off"
         self.branching = "error"  # or "fractional" (the most fractional sqrt(s))
+        # the Lagrangian relaxation by slot prices (_relax_price) in the search, and its
+        # dual Newton steps at the root and at the other nodes
+        self._use_price = True
+        self._price_iters_root, self._price_iters = 3, 0
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -212,6 +216,7 @@ class FleetSensing:
         self._prev_s = None
         self._wins = deque(maxlen=_PROBE)
         self._nrelax = 0
+        self._mu_p = None
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
@@ -236,34 +241,52 @@ class FleetSensing:
         return evaluate
 
     # ------------------------------------------------------------------ relaxation
-    def relax(self, Ws, kl, kh, s0=None, mu0=None):
+    def relax(self, Ws, kl, kh, s0=None, mu0=None, root=False):
         """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
-        seconds)``: the larger of the two relaxations' bounds (in ``k``, module docstring,
-        and in ``s``); ``s`` the point of the one in ``k`` (0 on skipped coordinates).
-        When the point in ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it
-        is the continuous optimum, and the relaxation in ``k`` is skipped.
+        seconds)``: the largest of the relaxations' bounds (by slot prices, in ``s`` and in
+        ``k``; module docstring); ``s`` the point of the winning one (of the one in ``k``
+        when that ran and the one in ``s`` won; 0 on skipped coordinates). When the point in
+        ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it is the continuous
+        optimum, and nothing else runs.
 
-        Within one search, a relaxation that has not given the larger bound on any of the
-        last nodes where both ran is skipped, except on every ``_PROBE``-th node (on
-        fleet-4 at ``M = 4`` the one in ``k`` wins at every node, at ``M = 2`` mostly the
-        one in ``s``): the bound is then the other one's, as certified."""
+        Within one search, a relaxation that has not given the largest bound on any of the
+        last nodes is skipped, except on every ``_PROBE``-th node: the bound is then the
+        others', as certified."""
         self._nrelax += 1
-        probe = self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
-        if probe or "s" in self._wins:
-            s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
-            if not math.isfinite(lb_s):
-                return s_s, lb_s, st_s, dt_s
-            use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
-            if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
-                return s_s, lb_s, st_s, dt_s
-            if not (probe or "k" in self._wins):
-                return s_s, lb_s, st_s, dt_s
-        else:
-            return self._relax_k(Ws, kl, kh, s0, mu0)
-        s_k, lb_k, st_k, dt_k = self._relax_k(Ws, kl, kh, s0, mu0)
-        if math.isfinite(lb_k):
-            self._wins.append("s" if lb_s > lb_k else "k")
-        return s_k, max(lb_s, lb_k), st_k, dt_s + dt_k
+        probe = root or self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
+        out = {}
+        dt = 0.0
+        for name in ("price", "s", "k"):
+            if name == "price" and not self._use_price:
+                continue
+            if not (probe or name in self._wins):
+                continue
+            if name == "price":
+                mu_p = self._mu_p if self._mu_p is not None else mu0
+                iters = self._price_iters_root if root else self._price_iters
+                r = self._relax_price(Ws, kl, kh, s0, mu_p, iters)[:4]
+            elif name == "s":
+                r = self._relax_s(Ws, kl, kh, s0, self._mu_s)
+            else:
+                r = self._relax_k(Ws, kl, kh, s0, mu0)
+            dt += r[3]
+            if r[0] is None:  # not applicable on this node
+                continue
+            if r[1] == math.inf:
+                return r[0], r[1], r[2], dt
+            out[name] = r
+            if name == "s" and r[2] == "optimal":
+                use = np.sqrt(np.maximum(r[0], 0.0)).reshape(self.M, self.N).sum(axis=0)
+                if np.all(use <= self.budget * (1 + 1e-12)):
+                    return r[0], r[1], r[2], dt
+        if not out:  # every recorded winner inapplicable here (skips): the one in k
+            r = self._relax_k(Ws, kl, kh, s0, mu0)
+            return r[0], r[1], r[2], dt + r[3]
+        win = max(out, key=lambda n: out[n][1])
+        if len(out) > 1:
+            self._wins.append(win)
+        pt = out["k"] if win == "s" and "k" in out else out[win]
+        return pt[0], out[win][1], pt[2], dt
 
     def _relax_k(self, Ws, kl, kh, s0=None, mu0=None):
         """The relaxation in ``k`` (module docstring) -> ``(s, bound, status, seconds)``,
@@ -312,6 +335,99 @@ class FleetSensing:
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
 
+    def _relax_price(self, Ws, kl, kh, s0=None, mu0=None, iters=None):
+        """The Lagrangian relaxation of the slot rows in ``s`` (design.md, "Fleet") ->
+        ``(s, bound, status, seconds)``: for prices ``mu >= 0`` (N,), every UAV's
+
+        .. math:: \\min_{s_i \\in box} T_i(s_i) + \\sum_\\tau \\psi_{i,\\tau}(s_{i,\\tau}),
+
+        ``psi <= J + mu sqrt(s)`` convex (:meth:`FleetObjective.price_terms`), is a convex
+        program without coupling (all UAVs in one projected-Newton loop, block-diagonal
+        Hessian), and the sum of the certified bounds of these programs minus ``mu' b`` is
+        a lower bound of the node (weak duality). The prices start at ``mu0`` and take
+        ``iters`` dual Newton steps (the slot use's sensitivity to the prices from the
+        UAVs' Hessians); the best bound is kept. Coordinates that may be skipped
+        (``kl = 0 < kh``) are not handled: bound ``-inf``."""
+        t0 = time.perf_counter()
+        M, N, b = self.M, self.N, float(self.budget)
+        iters = self._price_iters if iters is None else iters
+        skip_fixed = kh == 0
+        if np.any((kl == 0) & (kh > 0)):
+            return None, -math.inf, "skipped", time.perf_counter() - t0, mu0
+        klo = np.where(skip_fixed, 1.0, kl)
+        khi = np.where(skip_fixed, 1.0, kh)
+        least = np.where(skip_fixed, 0.0, klo).reshape(M, N).sum(axis=0)
+        if np.any(least > b + 1e-9 * max(1.0, b)):
+            return np.where(skip_fixed, 0.0, klo**2), math.inf, "infeasible", 0.0, mu0
+        lo, hi = klo**2, khi**2
+        Lo, Hi = lo.reshape(M, N), hi.reshape(M, N)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        chords = ((khi - klo) == 1).reshape(M, N) & ~skip_fixed.reshape(M, N)
+        live = ~skip_fixed.reshape(M, N)
+        fixed = hi <= lo
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        if s0 is None:
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
+        x = np.clip(np.where(skip_fixed, 1.0, np.asarray(s0, float)), lo, hi)
+        no_rows, no_rhs, no_mu = np.zeros((0, M * N)), np.zeros(0), np.zeros(0)
+        best = (-math.inf, x, "optimal", mu)
+        for it in range(iters + 1):
+            MU = np.broadcast_to(mu, (M, N))
+            t = self.obj.price_terms(MU, Lo, Hi, chords)
+
+            def extra(S, MU=MU, t=t):
+                e, de, d2e, u = self.obj.price_eval(MU, S, t, Lo, Hi, chords)
+                return (
+                    np.where(live, e, 0.0),
+                    np.where(live, de, 0.0),
+                    np.where(live, d2e, 0.0),
+                    np.where(live, u, 0.0),
+                )
+
+            def evaluate(svec, hess, extra=extra):
+                S = svec.reshape(M, N)
+                e, de, d2e, _ = extra(S)
+                if not hess:
+                    sk1 = None if sk is None else sk[:, None, :]
+                    f = self.obj.forward(Ws, S[:, None, :], sk1, None)[0].sum()
+                    return float(f + e.sum()), None, None
+                f, g, Hb = self.obj.fgh(Ws, S, sk, None)
+                Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
+                return float(f.sum() + e.sum()), (g + de).reshape(-1), _block_hessian(Hb, fixed)
+
+            x, lb, status, _ = self._projected_newton(
+                evaluate, x, lo, hi, fixed, no_rows, no_rhs, no_mu
+            )
+            lb -= float(mu.sum() * b)
+            if lb > best[0]:
+                best = (lb, x, status, mu)
+            if it == iters:
+                break
+            # dual Newton step: d use / d mu = -sum_i D_i H_i^-1 D_i on the free coordinates
+            S = x.reshape(M, N)
+            _, g, Hb = self.obj.fgh(Ws, S, sk, None)
+            _, de, d2e, u = extra(S)
+            Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
+            free = ((x > lo * (1 + 1e-9)) & (x < hi * (1 - 1e-9))).reshape(M, N) & live
+            use = u.sum(axis=0)
+            Dm = np.zeros((N, N))
+            for i in range(M):
+                fi = np.flatnonzero(free[i])
+                if fi.size == 0:
+                    continue
+                d = 1.0 / (2.0 * np.sqrt(S[i, fi]))
+                try:
+                    Hi_inv = np.linalg.inv(Hb[i][np.ix_(fi, fi)])
+                except np.linalg.LinAlgError:
+                    continue
+                Dm[np.ix_(fi, fi)] += d[:, None] * Hi_inv * d[None, :]
+            Dm += 1e-9 * max(1e-12, float(np.abs(np.diag(Dm)).max())) * np.eye(N)
+            step = np.linalg.solve(Dm, use - b)
+            mu = np.maximum(0.0, mu + step)
+        lb, x, status, mu = best
+        self._mu_p = mu
+        return np.where(skip_fixed, 0.0, x), lb, status, time.perf_counter() - t0, mu
+
     def _curvature_choice(self, Ws, k, kl, kh, Kl, Kh, fixed, sk):
         """Per coordinate of the relaxation in ``k``: ``exact`` (M, N), the coordinates
         where ``T_i`` is taken at ``k^2`` itself with the convexifying term ``gam`` (M, N)
@@ -346,21 +462,40 @@ class FleetSensing:
         return exact, np.where(exact, gam, 0.0)
 
     def _score(self, Ws):
-        """Branching score of a node's coordinates: the secant's error ``-dT/ds (q(k) -
-        k^2) = -dT/ds (k - k_l)(k_h - k)`` at the relaxed point (what the relaxation in
-        ``k`` loses there), plus the distance to the nearest integer as a tie-break."""
+        """Branching score of a node's coordinates at the relaxed point: what rounding
+        ``k`` costs in the sensing cost (``J(k^2)``'s curvature in ``k`` times the squared
+        distance to the nearest integer, halved), plus what the relaxations lose there: the
+        priced cost's convexification ``J + mu sqrt(s) - psi`` (with the search's last
+        prices) and, without prices, the secant's ``-dT/ds (k - k_l)(k_h - k)``."""
         M, N = self.M, self.N
+        al, be = self.obj.alpha[:, None], self.obj.beta[:, None]
 
         def score(s, kl, kh):
             k = np.sqrt(np.maximum(s, 0.0))
             kk = np.maximum(k, 1.0).reshape(M, N)
             skip = (s <= 0).reshape(M, N)
-            _, g = self.obj.fg(Ws, (kk**2)[:, None, :], skip[:, None, :] if skip.any() else None)
-            slope = -(g[:, 0] - (self.obj.alpha[:, None] - self.obj.beta[:, None] / kk**2))
-            slope = np.where(skip, 0.0, np.maximum(slope, 0.0)).reshape(-1)
-            err = slope * np.maximum(k - kl, 0.0) * np.maximum(kh - k, 0.0)
             frac = k - np.floor(k)
-            return err + 1e-9 * np.minimum(frac, 1 - frac)
+            dist = np.minimum(frac, 1 - frac).reshape(M, N)
+            err = 0.5 * (2 * al + 2 * be / kk**2) * dist**2
+            mu = self._mu_p
+            if self._use_price and mu is not None and not np.any(kl == 0):
+                Lo, Hi = (np.maximum(kl, 1.0) ** 2).reshape(M, N), (kh**2).reshape(M, N)
+                ch = (kh - kl).reshape(M, N) == 1
+                MU = np.broadcast_to(mu, (M, N))
+                t = self.obj.price_terms(MU, Lo, Hi, ch)
+                S = np.clip(kk**2, Lo, Hi)
+                e = self.obj.price_eval(MU, S, t, Lo, Hi, ch)[0]
+                err = err + np.maximum(MU * np.sqrt(S) - e, 0.0)
+            else:
+                _, g = self.obj.fg(
+                    Ws, (kk**2)[:, None, :], skip[:, None, :] if skip.any() else None
+                )
+                slope = np.maximum(-(g[:, 0] - (al - be / kk**2)), 0.0)
+                kf = k.reshape(M, N)
+                err = err + slope * np.maximum(kf - kl.reshape(M, N), 0.0) * np.maximum(
+                    kh.reshape(M, N) - kf, 0.0
+                )
+            return np.where(skip, 0.0, err).reshape(-1) + 1e-12 * (kh - kl)
 
         return score
 
@@ -597,7 +732,12 @@ class FleetSensing:
         self._wins.clear()
         self._nrelax = 0
         relax = self.relax if self.integer == "exact" else self._relax_k
-        s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
+        if self.integer == "exact":
+            s_root, root_lb, _, solve_time = self.relax(
+                Ws, kl0, kh0, s0=s_warm, mu0=self._mu, root=True
+            )
+        else:
+            s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
         evaluate = self._evaluator(Ws)
         # incumbents: the rounded relaxation, and the last plan shifted by one slot
