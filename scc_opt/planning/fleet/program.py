@@ -178,9 +178,11 @@ class FleetSensing:
         self.tol = as_positive("tol", tol, allow_zero=True)
         self.coupling = slot_coupling(M, N, self.budget)
         gammas = []
+        self._terminal_Qs = []
         for i, sc in enumerate(self.scenarios):
             dyn, goal = sc.dynamics, sc.goal
             Qf = goal.Q_goal if terminal_Qs is None else terminal_Qs[i]
+            self._terminal_Qs.append(np.array(Qf))
             w = finite_horizon_weights(
                 np.array(dyn.A),
                 np.array(dyn.B),
@@ -203,6 +205,9 @@ class FleetSensing:
         # the Lagrangian relaxation by slot prices (_relax_price) in the search, and its
         # dual Newton steps at the root and at the other nodes
         self._use_price = True
+        # "exact" with budget to spare at the root: try every UAV's own program first
+        self.decompose = True
+        self._subs = None
         self._price_iters_root, self._price_iters = 3, 0
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
@@ -256,7 +261,7 @@ class FleetSensing:
         probe = root or self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
         out = {}
         dt = 0.0
-        for name in ("price", "s", "k"):
+        for name in ("s", "price", "k"):
             if name == "price" and not self._use_price:
                 continue
             if not (probe or name in self._wins):
@@ -334,6 +339,50 @@ class FleetSensing:
         k, best_lb, status, mu = self._projected_newton(evaluate, k, lo, hi, fixed, Crow, rhs, mu0)
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
+
+    def _solve_separately(self, Ws, t_start):
+        """Every UAV's own program (its slot rows ``k_{i,tau} <= b - (M - 1) k_min``,
+        implied by the fleet's), solved exactly one UAV at a time -> ``(k (M N,),
+        objective, bound, fits, status, nodes, seconds)``. The fleet's feasible set lies
+        in the product of these, so the sum of their certified bounds is a lower bound of
+        the fleet program; when their schedules together meet the slot rows (``fits``)
+        they are its optimum (design.md, "Fleet"). Each UAV's tolerance is the fleet's
+        absolute one divided by ``M``."""
+        M, N = self.M, self.N
+        if self._subs is None:
+            bi = self.budget - (M - 1) * self.k_min
+            self._subs = [
+                FleetSensing(
+                    [sc],
+                    N,
+                    bi,
+                    allow_skip=self.allow_skip,
+                    terminal_Qs=[self._terminal_Qs[i]],
+                    integer="exact",
+                    node_limit=self.node_limit,
+                    time_limit_s=self.time_limit_s,
+                    tol=self.tol / M,
+                )
+                for i, sc in enumerate(self.scenarios)
+            ]
+        ks, obj, bound, nodes, secs, status = [], 0.0, 0.0, 0, 0.0, "optimal"
+        for i, sub in enumerate(self._subs):
+            left = self.time_limit_s - (time.perf_counter() - t_start)
+            if left <= 0:
+                return None
+            sub.time_limit_s = left
+            sub.set_info_coeffs([self.obj.a[i]])
+            r = sub.solve([Ws[i]])
+            ks.append(r.k[0])
+            obj += r.objective
+            bound += r.bound
+            nodes += r.nodes
+            secs += r.solve_time_s
+            if r.status != "optimal":
+                status = r.status
+        k = np.concatenate(ks).astype(int)
+        fits = bool(self.coupling.feasible(k[None, :])[0])
+        return k, obj, bound, fits, status, nodes, secs
 
     def _relax_price(self, Ws, kl, kh, s0=None, mu0=None, iters=None):
         """The Lagrangian relaxation of the slot rows in ``s`` (design.md, "Fleet") ->
@@ -751,7 +800,15 @@ class FleetSensing:
         k, fk = starts[j], vals[j]
         k, fk = self._local_search(Ws, k, fk)
         status, nodes, bound = "optimal", 1, min(root_lb, fk)
-        if self.integer == "exact":
+        split = None
+        if self.integer == "exact" and self.M > 1 and self.decompose:
+            use = np.sqrt(np.maximum(s_root, 0.0)).reshape(self.M, self.N).sum(axis=0)
+            if np.all(use <= self.budget):
+                split = self._solve_separately(Ws, t_start)
+        if split is not None and split[3]:  # the UAVs' own optima fit the slots: optimal
+            k, fk, bound, _, status, nodes, solve_time = split
+            bound = min(bound, fk)
+        elif self.integer == "exact":
             bb = branch_and_bound(
                 kl0,
                 kh0,
@@ -777,6 +834,9 @@ class FleetSensing:
                 bb.nodes,
                 bb.solve_time_s,
             )
+            if split is not None:  # the sum of the UAVs' own bounds is a bound too
+                bound = min(fk, max(bound, split[2]))
+                nodes += split[5]
         k = np.asarray(k, dtype=int).reshape(self.M, self.N)
         self._prev = k.copy()
         per = self.per_uav(Ws, k)
