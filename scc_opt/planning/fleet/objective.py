@@ -463,3 +463,15 @@ class _Repeated(FleetObjective):
         self.A, self.ik, self.jf = base.A, base.ik, base.jf
         for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
             setattr(self, name, np.repeat(getattr(base, name), r, axis=0))
+
+
+class _Rows(FleetObjective):
+    """The objective of the UAVs ``idx`` alone (a view: rows ``idx`` of every per-UAV
+    array)."""
+
+    def __init__(self, base: FleetObjective, idx):  # noqa: D107 - a view, no validation
+        idx = np.asarray(idx)
+        self.M, self.N = int(idx.size), base.N
+        self.A, self.ik, self.jf = base.A, base.ik, base.jf
+        for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
+            setattr(self, name, getattr(base, name)[idx])

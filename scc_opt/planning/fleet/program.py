@@ -52,7 +52,7 @@ from ...validation import as_choice, as_int, as_positive
 from ..riccati import finite_horizon_weights
 from ..sensing.branch_bound import branch_and_bound
 from ..sensing.coupling import Coupling
-from .objective import FleetObjective
+from .objective import FleetObjective, _Rows
 
 __all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
 
@@ -208,7 +208,7 @@ class FleetSensing:
         # "exact" with budget to spare at the root: try every UAV's own program first
         self.decompose = True
         self._subs = None
-        self._price_iters_root, self._price_iters = 3, 0
+        self._price_iters_root, self._price_iters = 6, 0
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -222,6 +222,7 @@ class FleetSensing:
         self._wins = deque(maxlen=_PROBE)
         self._nrelax = 0
         self._mu_p = None
+        self._price_cache = {}
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
@@ -413,69 +414,127 @@ class FleetSensing:
         sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
         chords = ((khi - klo) == 1).reshape(M, N) & ~skip_fixed.reshape(M, N)
         live = ~skip_fixed.reshape(M, N)
-        fixed = hi <= lo
+        KL, KH = kl.reshape(M, N), kh.reshape(M, N)
         mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
         if s0 is None:
             s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
-        x = np.clip(np.where(skip_fixed, 1.0, np.asarray(s0, float)), lo, hi)
-        no_rows, no_rhs, no_mu = np.zeros((0, M * N)), np.zeros(0), np.zeros(0)
-        best = (-math.inf, x, "optimal", mu)
+        X = np.clip(np.where(skip_fixed, 1.0, np.asarray(s0, float)), lo, hi).reshape(M, N)
+        best = (-math.inf, X.reshape(-1), "optimal", mu)
         for it in range(iters + 1):
-            MU = np.broadcast_to(mu, (M, N))
-            t = self.obj.price_terms(MU, Lo, Hi, chords)
-
-            def extra(S, MU=MU, t=t):
-                e, de, d2e, u = self.obj.price_eval(MU, S, t, Lo, Hi, chords)
-                return (
-                    np.where(live, e, 0.0),
-                    np.where(live, de, 0.0),
-                    np.where(live, d2e, 0.0),
-                    np.where(live, u, 0.0),
-                )
-
-            def evaluate(svec, hess, extra=extra):
-                S = svec.reshape(M, N)
-                e, de, d2e, _ = extra(S)
-                if not hess:
-                    sk1 = None if sk is None else sk[:, None, :]
-                    f = self.obj.forward(Ws, S[:, None, :], sk1, None)[0].sum()
-                    return float(f + e.sum()), None, None
-                f, g, Hb = self.obj.fgh(Ws, S, sk, None)
-                Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
-                return float(f.sum() + e.sum()), (g + de).reshape(-1), _block_hessian(Hb, fixed)
-
-            x, lb, status, _ = self._projected_newton(
-                evaluate, x, lo, hi, fixed, no_rows, no_rhs, no_mu
-            )
-            lb -= float(mu.sum() * b)
-            if lb > best[0]:
-                best = (lb, x, status, mu)
-            if it == iters:
-                break
-            # dual Newton step: d use / d mu = -sum_i D_i H_i^-1 D_i on the free coordinates
-            S = x.reshape(M, N)
-            _, g, Hb = self.obj.fgh(Ws, S, sk, None)
-            _, de, d2e, u = extra(S)
-            Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
-            free = ((x > lo * (1 + 1e-9)) & (x < hi * (1 - 1e-9))).reshape(M, N) & live
-            use = u.sum(axis=0)
-            Dm = np.zeros((N, N))
+            # every UAV's program depends on its own box and the prices only: cached
+            lbs = np.empty(M)
+            status = "optimal"
+            todo = []
             for i in range(M):
-                fi = np.flatnonzero(free[i])
-                if fi.size == 0:
-                    continue
-                d = 1.0 / (2.0 * np.sqrt(S[i, fi]))
-                try:
-                    Hi_inv = np.linalg.inv(Hb[i][np.ix_(fi, fi)])
-                except np.linalg.LinAlgError:
-                    continue
-                Dm[np.ix_(fi, fi)] += d[:, None] * Hi_inv * d[None, :]
-            Dm += 1e-9 * max(1e-12, float(np.abs(np.diag(Dm)).max())) * np.eye(N)
-            step = np.linalg.solve(Dm, use - b)
-            mu = np.maximum(0.0, mu + step)
+                key = (i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
+                hit = self._price_cache.get(key)
+                if hit is None:
+                    todo.append(i)
+                else:
+                    X[i], lbs[i] = hit
+            if todo:
+                u = np.array(todo)
+                xs, lb_u, status = self._price_solve(
+                    Ws, u, Lo[u], Hi[u], mu, X[u], chords[u], live[u], sk
+                )
+                if len(self._price_cache) > 20000:
+                    self._price_cache.clear()
+                for j, i in enumerate(todo):
+                    X[i], lbs[i] = xs[j], lb_u[j]
+                    self._price_cache[(i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())] = (
+                        xs[j].copy(),
+                        float(lb_u[j]),
+                    )
+            lb = float(lbs.sum() - mu.sum() * b)
+            if it == iters and lb <= best[0]:
+                break
+            if lb > best[0]:
+                best = (lb, X.reshape(-1).copy(), status, mu)
+                if it == iters:
+                    break
+                step = self._price_step(Ws, X, Lo, Hi, mu, chords, live, sk) - mu
+                scale = 1.0
+            else:  # no better: back to the best prices, half the step
+                scale *= 0.5
+                X = best[1].reshape(M, N).copy()
+            mu = np.maximum(0.0, best[3] + scale * step)
         lb, x, status, mu = best
         self._mu_p = mu
         return np.where(skip_fixed, 0.0, x), lb, status, time.perf_counter() - t0, mu
+
+    def _price_solve(self, Ws, u, Lo, Hi, mu, X0, chords, live, sk):
+        """The priced programs of the UAVs ``u`` (module docstring of
+        :meth:`_relax_price`): one projected-Newton loop, then every UAV's certified bound
+        ``f_i(x_i) + sum_j min over the box of g_j (y_j - x_j)`` (convexity) -> ``(x (U,
+        N), bounds (U,), status)``."""
+        N = self.N
+        U = u.size
+        obj = _Rows(self.obj, u)
+        Wu = [Ws[i] for i in u]
+        sku = None if sk is None else sk[u]
+        MU = np.broadcast_to(mu, (U, N))
+        t = obj.price_terms(MU, Lo, Hi, chords)
+        lo, hi = Lo.reshape(-1), Hi.reshape(-1)
+        fixed = hi <= lo
+
+        def extra(S):
+            e, de, d2e, _ = obj.price_eval(MU, S, t, Lo, Hi, chords)
+            return np.where(live, e, 0.0), np.where(live, de, 0.0), np.where(live, d2e, 0.0)
+
+        def evaluate(svec, hess):
+            S = svec.reshape(U, N)
+            e, de, d2e = extra(S)
+            if not hess:
+                sk1 = None if sku is None else sku[:, None, :]
+                f = obj.forward(Wu, S[:, None, :], sk1, None)[0].sum()
+                return float(f + e.sum()), None, None
+            f, g, Hb = obj.fgh(Wu, S, sku, None)
+            Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
+            return float(f.sum() + e.sum()), (g + de).reshape(-1), _block_hessian(Hb, fixed)
+
+        x, _, status, _ = self._projected_newton(
+            evaluate,
+            X0.reshape(-1).copy(),
+            lo,
+            hi,
+            fixed,
+            np.zeros((0, U * N)),
+            np.zeros(0),
+            np.zeros(0),
+        )
+        S = x.reshape(U, N)
+        f, g = obj.fg(Wu, S[:, None, :], None if sku is None else sku[:, None, :])
+        e, de, _ = extra(S)
+        f = f[:, 0] + e.sum(axis=1)
+        g = np.where(live, g[:, 0] + de, 0.0)
+        step = np.minimum(g * (Lo - S), g * (Hi - S))
+        return S, f + step.sum(axis=1), status
+
+    def _price_step(self, Ws, X, Lo, Hi, mu, chords, live, sk):
+        """One dual Newton step of the prices: ``d use / d mu = -sum_i D_i H_i^{-1} D_i``
+        over every UAV's free coordinates (``D = 1 / (2 sqrt s)``), ``use`` the slot use of
+        the programs' points; projected on ``mu >= 0``."""
+        M, N, b = self.M, self.N, float(self.budget)
+        MU = np.broadcast_to(mu, (M, N))
+        t = self.obj.price_terms(MU, Lo, Hi, chords)
+        _, _, Hb = self.obj.fgh(Ws, X, sk, None)
+        _, _, d2e, u = self.obj.price_eval(MU, X, t, Lo, Hi, chords)
+        Hb = Hb + np.where(live, d2e, 0.0)[:, :, None] * np.eye(N)[None]
+        free = (X > Lo * (1 + 1e-9)) & (X < Hi * (1 - 1e-9)) & live
+        use = np.where(live, u, 0.0).sum(axis=0)
+        Dm = np.zeros((N, N))
+        for i in range(M):
+            fi = np.flatnonzero(free[i])
+            if fi.size == 0:
+                continue
+            d = 1.0 / (2.0 * np.sqrt(X[i, fi]))
+            try:
+                Hinv = np.linalg.inv(Hb[i][np.ix_(fi, fi)])
+            except np.linalg.LinAlgError:
+                continue
+            Dm[np.ix_(fi, fi)] += d[:, None] * Hinv * d[None, :]
+        Dm += 1e-9 * max(1e-12, float(np.abs(np.diag(Dm)).max())) * np.eye(N)
+        return np.maximum(0.0, mu + np.linalg.solve(Dm, use - b))
 
     def _curvature_choice(self, Ws, k, kl, kh, Kl, Kh, fixed, sk):
         """Per coordinate of the relaxation in ``k``: ``exact`` (M, N), the coordinates
@@ -780,6 +839,7 @@ class FleetSensing:
         # is the reported one); "exact" the larger of both bounds at every node
         self._wins.clear()
         self._nrelax = 0
+        self._price_cache.clear()
         relax = self.relax if self.integer == "exact" else self._relax_k
         if self.integer == "exact":
             s_root, root_lb, _, solve_time = self.relax(
