@@ -124,3 +124,74 @@ def test_exact_with_the_certificate_equals_brute_force(curvature, branching):
         assert res.status == "optimal"
         assert res.objective == pytest.approx(best, rel=1e-9, abs=1e-9)
         assert res.bound <= best + 1e-9 * max(1.0, abs(best))
+
+
+def test_priced_sensing_cost_is_convex_and_below_phi():
+    rng = np.random.default_rng(29)
+    fl, prog = _program(4, 10, 64, 64)
+    obj = prog.obj
+    for _ in range(20):
+        kl, kh = _box(rng, 4, 10, 64)
+        mu = rng.uniform(0.0, 0.5, size=10)
+        MU = np.broadcast_to(mu, kl.shape)
+        lo, hi = kl**2, kh**2
+        ch = (kh - kl) == 1
+        t = obj.price_terms(MU, lo, hi, ch)
+        grid = np.linspace(0.0, 1.0, 41)
+        S = lo[None] + grid[:, None, None] * (hi - lo)[None]
+        vals = np.stack([obj.price_eval(MU, s, t, lo, hi, ch)[0] for s in S])
+        phi = MU * np.sqrt(S)  # phi - J
+        # below phi at every integer square of the box, and everywhere off the chords
+        ks = np.arange(1, 65, dtype=float)
+        for k in ks:
+            inb = (k >= kl) & (k <= kh)
+            s = np.where(inb, k * k, lo)
+            e = obj.price_eval(MU, s, t, lo, hi, ch)[0]
+            assert np.all(e[inb] <= (MU * k)[inb] + 1e-9)
+        assert np.all((vals <= phi + 1e-9)[:, ~ch])
+        # convex along s: second differences of psi (= e + J) on the uniform grid
+        J = obj.J(S.transpose(1, 0, 2))[:, :, :].transpose(1, 0, 2)
+        psi = vals + J
+        d2 = psi[2:] - 2 * psi[1:-1] + psi[:-2]
+        scale = 1e-9 * (1.0 + np.abs(psi).max())
+        assert np.all(d2 >= -scale)
+
+
+@pytest.mark.parametrize("allow_skip", [False, True])
+def test_price_relaxation_is_below_the_node_optimum(allow_skip):
+    rng = np.random.default_rng(31)
+    K = 7
+    for N in (2, 3):
+        fl, prog = _program(2, N, K, 9 if not allow_skip else 5, allow_skip=allow_skip)
+        hits = 0
+        for _ in range(12):
+            Ws = [random_spd(rng, 4, scale=rng.uniform(1e-2, 1.0)) for _ in range(2)]
+            kl, kh = _box(rng, 2, N, K, prog.k_min)
+            kl, kh = kl.reshape(-1), kh.reshape(-1)
+            mu = rng.uniform(0.0, 1.0, size=N)
+            for iters in (0, 2):
+                _, lb, _, _, _ = prog._relax_price(Ws, kl, kh, None, mu, iters)
+                best = _node_optimum(prog, Ws, kl, kh)
+                hits += int(np.isfinite(lb))
+                assert lb <= best + 1e-9 * max(1.0, abs(best)), (kl, kh, lb, best)
+        assert hits > 0
+
+
+@pytest.mark.parametrize("budget", [12, 7])
+def test_exact_matches_brute_force_with_and_without_budget_to_spare(budget):
+    # 12: every UAV's own optimum fits (the split path); 7: the slot rows bind
+    rng = np.random.default_rng(37)
+    K, N = 6, 2
+    for _ in range(3):
+        fl, prog = _program(2, N, K, budget, tol=1e-10, node_limit=10**5)
+        Ws = [random_spd(rng, 4, scale=rng.uniform(1e-2, 1.0)) for _ in range(2)]
+        best = _node_optimum(prog, Ws, np.ones(2 * N), np.full(2 * N, float(K)))
+        calls = []
+        split = prog._solve_separately
+        prog._solve_separately = lambda *a, c=calls, f=split: c.append(1) or f(*a)
+        res = prog.solve(Ws)
+        assert bool(calls) == (budget == 12)
+        assert res.status == "optimal"
+        assert res.objective == pytest.approx(best, rel=1e-9, abs=1e-9)
+        assert res.bound <= best + 1e-9 * max(1.0, abs(best))
+        assert np.all(res.k.sum(axis=0) <= budget)

@@ -259,6 +259,7 @@ class FleetSensing:
         last nodes is skipped, except on every ``_PROBE``-th node: the bound is then the
         others', as certified."""
         self._nrelax += 1
+        self._fits = False
         probe = root or self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
         out = {}
         dt = 0.0
@@ -284,6 +285,7 @@ class FleetSensing:
             if name == "s" and r[2] == "optimal":
                 use = np.sqrt(np.maximum(r[0], 0.0)).reshape(self.M, self.N).sum(axis=0)
                 if np.all(use <= self.budget * (1 + 1e-12)):
+                    self._fits = True
                     return r[0], r[1], r[2], dt
         if not out:  # every recorded winner inapplicable here (skips): the one in k
             r = self._relax_k(Ws, kl, kh, s0, mu0)
@@ -845,6 +847,7 @@ class FleetSensing:
             s_root, root_lb, _, solve_time = self.relax(
                 Ws, kl0, kh0, s0=s_warm, mu0=self._mu, root=True
             )
+            root_fits = self._fits
         else:
             s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
@@ -861,10 +864,9 @@ class FleetSensing:
         k, fk = self._local_search(Ws, k, fk)
         status, nodes, bound = "optimal", 1, min(root_lb, fk)
         split = None
-        if self.integer == "exact" and self.M > 1 and self.decompose:
-            use = np.sqrt(np.maximum(s_root, 0.0)).reshape(self.M, self.N).sum(axis=0)
-            if np.all(use <= self.budget):
-                split = self._solve_separately(Ws, t_start)
+        # the root's continuous optimum (the relaxation in s) leaves budget to spare
+        if self.integer == "exact" and self.M > 1 and self.decompose and root_fits:
+            split = self._solve_separately(Ws, t_start)
         if split is not None and split[3]:  # the UAVs' own optima fit the slots: optimal
             k, fk, bound, _, status, nodes, solve_time = split
             bound = min(bound, fk)
