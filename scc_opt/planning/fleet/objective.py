@@ -310,7 +310,7 @@ class FleetObjective:
         # >= 0 with a margin for rounding
         margin = 1e-12 * (1.0 + np.abs(phi(B)))
         h_lo = phi(B) - phi(a_) - dphi(a_) * (B - a_)
-        for _ in range(60):
+        for _ in range(44):
             mid = 0.5 * (a_ + b_)
             hm = phi(B) - phi(mid) - dphi(mid) * (B - mid)
             up = hm >= margin

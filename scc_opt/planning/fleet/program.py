@@ -221,6 +221,7 @@ class FleetSensing:
         self._prev_s = None
         self._wins = deque(maxlen=_PROBE)
         self._nrelax = 0
+        self._probe_gap, self._next_probe = _PROBE, _PROBE
         self._mu_p = None
         self._price_cache = {}
 
@@ -256,11 +257,17 @@ class FleetSensing:
         optimum, and nothing else runs.
 
         Within one search, a relaxation that has not given the largest bound on any of the
-        last nodes is skipped, except on every ``_PROBE``-th node: the bound is then the
+        last nodes is skipped, except on probe nodes (every ``_PROBE``-th, the interval
+        doubling, up to 8 times, while probes confirm the winners): the bound is then the
         others', as certified."""
         self._nrelax += 1
         self._fits = False
-        probe = root or self._nrelax % _PROBE == 0 or len(self._wins) < _PROBE
+        probe = root or self._nrelax >= self._next_probe or len(self._wins) < _PROBE
+        if probe and not root and len(self._wins) >= _PROBE:
+            # a probe that confirms the winners doubles the interval to the next one
+            self._probe_gap = min(self._probe_gap * 2, 8 * _PROBE)
+            self._next_probe = self._nrelax + self._probe_gap
+        before = set(self._wins)
         out = {}
         dt = 0.0
         for name in ("s", "price", "k"):
@@ -293,6 +300,9 @@ class FleetSensing:
         win = max(out, key=lambda n: out[n][1])
         if len(out) > 1:
             self._wins.append(win)
+            if win not in before:
+                self._probe_gap = _PROBE
+                self._next_probe = self._nrelax + _PROBE
         pt = out["k"] if win == "s" and "k" in out else out[win]
         return pt[0], out[win][1], pt[2], dt
 
@@ -841,6 +851,7 @@ class FleetSensing:
         # is the reported one); "exact" the larger of both bounds at every node
         self._wins.clear()
         self._nrelax = 0
+        self._probe_gap, self._next_probe = _PROBE, _PROBE
         self._price_cache.clear()
         relax = self.relax if self.integer == "exact" else self._relax_k
         if self.integer == "exact":
