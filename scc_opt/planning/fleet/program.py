@@ -619,6 +619,22 @@ class FleetSensing:
 
         return score
 
+    def _split(self, s, kl, kh, j):
+        """Where to split coordinate ``j`` (flat): at ``floor(c)``, ``c = 4 beta / mu`` the
+        end of the range where ``J + mu sqrt(s)`` is convex (with the search's prices), if
+        the interval reaches past it and the relaxed point lies in it; below, the priced
+        relaxation is then exact, above, the chord. None: the default split."""
+        mu = self._mu_p
+        if mu is None or kl[j] < 1:
+            return None
+        i, tau = divmod(int(j), self.N)
+        if mu[tau] <= 0:
+            return None
+        c = math.floor(4.0 * self.obj.beta[i] / mu[tau])
+        if kl[j] <= c < kh[j] and math.sqrt(max(s[j], 0.0)) <= c + 1:
+            return c
+        return None
+
     def _node_data(self, kl, kh):
         """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
         each slot's right-hand side, and the total J shift of the skip-open coordinates."""
@@ -898,6 +914,7 @@ class FleetSensing:
                 three_way=True,
                 solve_time=solve_time,
                 branch_score=None if self.branching == "fractional" else self._score(Ws),
+                branch_split=self._split if self._use_price else None,
             )
             k, fk, bound, status, nodes, solve_time = (
                 bb.k,

@@ -61,10 +61,13 @@ def branch_and_bound(
     nodes: int = 1,
     solve_time: float = 0.0,
     branch_score=None,
+    branch_split=None,
 ) -> BranchAndBoundResult:
     """Search from the root ``(s_root, bound_root)`` and ``incumbent = (k, f)``.
     ``branch_score(s, kl, kh) -> (n,)``, if given, replaces the most-fractional rule: the
-    free coordinate of the largest score is branched."""
+    free coordinate of the largest score is branched. ``branch_split(s, kl, kh, j) ->
+    point or None``, if given and not None, splits coordinate ``j`` into ``[kl_j, point]``
+    and ``[point + 1, kh_j]`` instead."""
 
     def tol_abs(inc):
         return tol * max(1.0, abs(inc))
@@ -98,7 +101,10 @@ def branch_and_bound(
             score = np.asarray(branch_score(s, kl, kh), dtype=float)[freev] + 1e-12 * score
         tau = int(freev[int(np.argmax(score))])
         m = int(np.clip(math.floor(kr[tau] + 1e-12), kl[tau], kh[tau] - 1))
-        if three_way and kh[tau] - kl[tau] > 1:
+        cut = None if branch_split is None else branch_split(s, kl, kh, tau)
+        if cut is not None and kl[tau] <= cut < kh[tau]:
+            children = [(kl[tau], int(cut)), (int(cut) + 1, kh[tau])]
+        elif three_way and kh[tau] - kl[tau] > 1:
             children = [(m, m + 1)]
             if m - 1 >= kl[tau]:
                 children.append((kl[tau], m - 1))
