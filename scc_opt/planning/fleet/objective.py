@@ -253,13 +253,13 @@ class FleetObjective:
         return self.a * pe, np.maximum(tail - tail_h, 0.0)
 
     def curvature_gap(self, Ws, kl, kh):
-        r"""``gamma`` (M, N) such that ``F_i(k) = f_i(k^2)`` plus ``\sum_j gamma_j (k_j -
-        k_{l,j})^2``-type terms is convex on the box: the least ``gamma_j >= 0`` with
-        ``-\partial T/\partial s_j \le \alpha + \beta / k_j^2 + \gamma_j`` at every point
-        of the box, from :meth:`trace_slope_bound` (``inf`` where ``kl < 1``). The
-        k-Hessian of ``F_i`` is ``4 D H_s D + diag(2 g_T + 2 alpha + 2 beta / k^2)``,
-        ``H_s`` PSD (``T`` is convex in ``s``), so ``F_i(k) - \sum_j \gamma_j (k_j -
-        k_{l,j}) (k_{h,j} - k_j)`` is convex on the box and below ``F_i`` there."""
+        r"""``gamma`` (M, N) that convexifies ``F_i(k) = f_i(k^2)`` on the box ``[kl, kh]``:
+        a ``gamma_j >= 0`` with ``-\partial T/\partial s_j \le \alpha + \beta /
+        k_j^2 + \gamma_j`` at every point of the box, from :meth:`trace_slope_bound`
+        (``inf`` where ``kl < 1``). The k-Hessian of ``F_i`` is ``4 D H_s D + diag(2 g_T +
+        2 alpha + 2 beta / k^2)``, ``H_s`` PSD (``T`` is convex in ``s``), so ``F_i(k) -
+        \sum_j \gamma_j (k_j - k_{l,j}) (k_{h,j} - k_j)`` is convex on the box and below
+        ``F_i`` there; ``gamma = 0`` certifies ``F_i`` itself convex in that coordinate."""
         kl = np.asarray(kl, dtype=float)
         kh = np.asarray(kh, dtype=float)
         ap, tail = self.trace_slope_bound(Ws, kl, kh)  # tail: the D of that method
@@ -387,6 +387,9 @@ class FleetObjective:
         cost ``J(k^2)`` (convex in ``k``) minus ``shift`` (M, N), or on ``chords`` (a mask
         (M, N)) its chord in ``k`` through ``k_l`` and ``k_h``; skipped slots contribute
         neither. ``\tilde f_i \le f_i`` at every integer point of the box and is convex.
+        On the ``exact`` coordinates (M, N) bool, ``q = k^2`` itself and ``gam (k - k_l)(k_h
+        - k)`` is subtracted (``gam`` of :meth:`curvature_gap`: convex and below ``f_i``
+        too).
         """
         w = kl + kh
         q = w * k - kl * kh

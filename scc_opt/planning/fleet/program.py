@@ -35,6 +35,14 @@ solved by DAQP. The certified bound is the Lagrangian with the QP's slot prices
     - \mu^\top (r - C \hat k) \le \min_X \tilde f,
 
 valid for any ``mu >= 0`` (weak duality and convexity) and separable over UAVs.
+
+The relaxation by slot prices (``exact``; :meth:`FleetSensing._relax_price`) dualizes the
+slot rows in ``s`` itself: for prices ``mu >= 0`` every UAV's program
+``min T_i(s_i) + sum_tau psi(s_{i,tau})`` is convex and uncoupled, ``psi`` a convex
+underestimator of ``J(s) + mu_tau sqrt(s)`` (convex up to ``(4 beta / mu)^2``,
+``FleetObjective.price_terms``), and the sum of their certified bounds minus ``mu' b`` is a
+bound of the node. With budget to spare at the root, every UAV's own program is solved first
+(:meth:`FleetSensing._solve_separately`).
 """
 
 from __future__ import annotations
@@ -398,10 +406,10 @@ class FleetSensing:
         return k, obj, bound, fits, status, nodes, secs
 
     def _relax_price(self, Ws, kl, kh, s0=None, mu0=None, iters=None):
-        """The Lagrangian relaxation of the slot rows in ``s`` (design.md, "Fleet") ->
+        r"""The Lagrangian relaxation of the slot rows in ``s`` (design.md, "Fleet") ->
         ``(s, bound, status, seconds)``: for prices ``mu >= 0`` (N,), every UAV's
 
-        .. math:: \\min_{s_i \\in box} T_i(s_i) + \\sum_\\tau \\psi_{i,\\tau}(s_{i,\\tau}),
+        .. math:: \min_{s_i \in box} T_i(s_i) + \sum_\tau \psi_{i,\tau}(s_{i,\tau}),
 
         ``psi <= J + mu sqrt(s)`` convex (:meth:`FleetObjective.price_terms`), is a convex
         program without coupling (all UAVs in one projected-Newton loop, block-diagonal
