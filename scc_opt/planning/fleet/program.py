@@ -594,7 +594,8 @@ class FleetSensing:
         ``k`` costs in the sensing cost (``J(k^2)``'s curvature in ``k`` times the squared
         distance to the nearest integer, halved), plus what the relaxations lose there: the
         priced cost's convexification ``J + mu sqrt(s) - psi`` (with the search's last
-        prices) and, without prices, the secant's ``-dT/ds (k - k_l)(k_h - k)``."""
+        prices; nothing before any), or, with the relaxation by prices off or on a node
+        with a possible skip, the secant's ``-dT/ds (k - k_l)(k_h - k)``."""
         M, N = self.M, self.N
         al, be = self.obj.alpha[:, None], self.obj.beta[:, None]
 
@@ -606,7 +607,9 @@ class FleetSensing:
             dist = np.minimum(frac, 1 - frac).reshape(M, N)
             err = 0.5 * (2 * al + 2 * be / kk**2) * dist**2
             mu = self._mu_p
-            if self._use_price and mu is not None and not np.any(kl == 0):
+            if self._use_price and mu is None:
+                pass  # no prices yet (the relaxation in s alone has served): rounding only
+            elif self._use_price and not np.any(kl == 0):
                 Lo, Hi = (np.maximum(kl, 1.0) ** 2).reshape(M, N), (kh**2).reshape(M, N)
                 ch = (kh - kl).reshape(M, N) == 1
                 MU = np.broadcast_to(mu, (M, N))
