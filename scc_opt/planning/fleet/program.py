@@ -305,6 +305,7 @@ class FleetSensing:
         if not out:  # every recorded winner inapplicable here (skips): the one in k
             r = self._relax_k(Ws, kl, kh, s0, mu0)
             return r[0], r[1], r[2], dt + r[3]
+        self._points = [r[0] for r in out.values()]
         win = max(out, key=lambda n: out[n][1])
         if len(out) > 1:
             self._wins.append(win)
@@ -880,26 +881,37 @@ class FleetSensing:
         self._nrelax = 0
         self._probe_gap, self._next_probe = _PROBE, _PROBE
         self._price_cache.clear()
+        self._points = []
         relax = self.relax if self.integer == "exact" else self._relax_k
         if self.integer == "exact":
             s_root, root_lb, _, solve_time = self.relax(
                 Ws, kl0, kh0, s0=s_warm, mu0=self._mu, root=True
             )
             root_fits = self._fits
+            if root_fits:
+                self._points = []
         else:
             s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
         evaluate = self._evaluator(Ws)
-        # incumbents: the rounded relaxation, and the last plan shifted by one slot
-        starts = [self._round(evaluate, s_root, kl0, kh0)]
+        # incumbents: the rounded relaxation (with "exact", every root relaxation's point),
+        # and the last plan shifted by one slot
+        points = [s_root]
+        if self.integer == "exact":
+            points += [p for p in self._points if p is not s_root]
+        starts = [self._round(evaluate, p, kl0, kh0) for p in points]
         if self._prev is not None:
             prev = np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).reshape(-1)
             starts.append(self._round(evaluate, prev.astype(float) ** 2, kl0, kh0))
         starts = [k for k in starts if k is not None]
         vals = [float(evaluate(k[None, :])[0]) for k in starts]
-        j = int(np.argmin(vals))
-        k, fk = starts[j], vals[j]
-        k, fk = self._local_search(Ws, k, fk)
+        if self.integer == "exact" and len(starts) > 1:  # local search from every start
+            found = [self._local_search(Ws, k, f) for k, f in zip(starts, vals, strict=True)]
+            k, fk = min(found, key=lambda kf: kf[1])
+        else:
+            j = int(np.argmin(vals))
+            k, fk = starts[j], vals[j]
+            k, fk = self._local_search(Ws, k, fk)
         status, nodes, bound = "optimal", 1, min(root_lb, fk)
         split = None
         # the root's continuous optimum (the relaxation in s) leaves budget to spare
