@@ -210,9 +210,10 @@ class FleetSensing:
         # choice gives a certified bound
         self.curvature = "auto" if self.integer == "exact" else "off"
         self.branching = "error"  # or "fractional" (the most fractional sqrt(s))
-        # the Lagrangian relaxation by slot prices (_relax_price) in the search, and its
-        # dual Newton steps at the root and at the other nodes
-        self._use_price = True
+        # the Lagrangian relaxation by slot prices (_relax_price) in the search (for one UAV
+        # the relaxation in s does better), and its dual Newton steps at the root and at
+        # the other nodes
+        self._use_price = M > 1
         # "exact" with budget to spare at the root: try every UAV's own program first
         self.decompose = True
         self._subs = None
@@ -368,8 +369,9 @@ class FleetSensing:
         objective, bound, fits, status, nodes, seconds)``. The fleet's feasible set lies
         in the product of these, so the sum of their certified bounds is a lower bound of
         the fleet program; when their schedules together meet the slot rows (``fits``)
-        they are its optimum (design.md, "Fleet"). Each UAV's tolerance is the fleet's
-        absolute one divided by ``M``."""
+        they are its optimum (design.md, "Fleet"), to the sum of their gaps (each UAV's
+        relative tolerance is the fleet's divided by ``M``; the search runs on if the sum
+        exceeds the fleet's tolerance)."""
         M, N = self.M, self.N
         if self._subs is None:
             bi = self.budget - (M - 1) * self.k_min
@@ -441,13 +443,15 @@ class FleetSensing:
             s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
         X = np.clip(np.where(skip_fixed, 1.0, np.asarray(s0, float)), lo, hi).reshape(M, N)
         best = (-math.inf, X.reshape(-1), "optimal", mu)
+        # the programs depend on the covariances and information coefficients too
+        ctx = hash((np.asarray(Ws, dtype=float).tobytes(), self.obj.a.tobytes()))
         for it in range(iters + 1):
             # every UAV's program depends on its own box and the prices only: cached
             lbs = np.empty(M)
             status = "optimal"
             todo = []
             for i in range(M):
-                key = (i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
+                key = (ctx, i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
                 hit = self._price_cache.get(key)
                 if hit is None:
                     todo.append(i)
@@ -462,10 +466,8 @@ class FleetSensing:
                     self._price_cache.clear()
                 for j, i in enumerate(todo):
                     X[i], lbs[i] = xs[j], lb_u[j]
-                    self._price_cache[(i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())] = (
-                        xs[j].copy(),
-                        float(lb_u[j]),
-                    )
+                    key = (ctx, i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
+                    self._price_cache[key] = (xs[j].copy(), float(lb_u[j]))
             lb = float(lbs.sum() - mu.sum() * b)
             if it == iters and lb <= best[0]:
                 break
@@ -917,10 +919,17 @@ class FleetSensing:
         # the root's continuous optimum (the relaxation in s) leaves budget to spare
         if self.integer == "exact" and self.M > 1 and self.decompose and root_fits:
             split = self._solve_separately(Ws, t_start)
-        if split is not None and split[3]:  # the UAVs' own optima fit the slots: optimal
+        done = (
+            split is not None
+            and split[3]
+            and split[1] - split[2] <= self.tol * max(1.0, abs(split[1]))
+        )
+        if done:  # the UAVs' own optima fit the slots: the fleet's optimum
             k, fk, bound, _, status, nodes, solve_time = split
             bound = min(bound, fk)
         elif self.integer == "exact":
+            if split is not None and split[3] and split[1] < fk:
+                k, fk = split[0], split[1]  # a better incumbent for the search
             bb = branch_and_bound(
                 kl0,
                 kh0,
