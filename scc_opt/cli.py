@@ -157,9 +157,12 @@ def _cmd_bench(args) -> int:
             steps=args.steps if args.steps != 200 else 50,
             repeat=args.repeat,
             out=args.out,
+            alpha=args.alpha,
         )
     if args.uavs is not None:
         raise ConfigError("only with --fleet", field="--uavs")
+    if args.alpha is not None:
+        raise ConfigError("only with --fleet", field="--alpha")
     if args.compare:
         return run_compare(planners=args.planners, steps=args.steps, out=args.out)
     return run_bench(
@@ -237,6 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         nargs="*",
         help="fleet sizes (with --fleet; default 1 2 4 8 16 up to the fleet's size)",
+    )
+    b.add_argument(
+        "--alpha",
+        type=float,
+        help="with --fleet: the fleet's shared alpha (sensing cost per k^2) overridden",
     )
     b.set_defaults(func=_cmd_bench)
     return p

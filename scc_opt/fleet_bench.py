@@ -67,9 +67,11 @@ def run_fleet_bench(
     repeat: int = 1,
     out: str | None = None,
     stream=None,
+    alpha: float | None = None,
 ) -> int:
     """Benchmark fleet planners on the first ``M`` UAVs of ``fleet`` for each ``M`` in
-    ``sizes``; print a table and write JSON (default ``results/bench-fleet.json``)."""
+    ``sizes`` (with ``alpha``, the fleet's shared ``alpha`` overridden); print a table and
+    write JSON (default ``results/bench-fleet.json``)."""
     from .fleet import load_fleet
 
     stream = sys.stdout if stream is None else stream
@@ -77,7 +79,7 @@ def run_fleet_bench(
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if repeat < 1:
         raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
-    base = load_fleet(fleet)
+    base = load_fleet(fleet) if alpha is None else load_fleet(fleet, alpha=alpha)
     sizes = sizes or [m for m in DEFAULT_SIZES if m <= base.M]
     for m in sizes:
         if not 1 <= m <= base.M:
@@ -104,6 +106,7 @@ def run_fleet_bench(
             )
     doc = {
         "fleet": base.name,
+        "alpha": [float(sc.goal.alpha) for sc in base.uavs],
         "steps": steps,
         "repeat": repeat,
         "machine": {"python": platform.python_version(), "platform": platform.platform()},

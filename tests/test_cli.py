@@ -247,6 +247,15 @@ def test_bench_rejects_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "b.json").exists()
 
 
+def test_fleet_bench_alpha_override(tmp_path, capsys):
+    out = tmp_path / "bf.json"
+    args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--steps", 3)
+    assert run_cli("bench", *args, "--alpha", 0.01, "--out", out) == 0
+    assert json.loads(out.read_text())["alpha"] == [0.01] * 4
+    assert run_cli("bench", "--alpha", 0.01, "--out", tmp_path / "b.json") == 2
+    assert "field '--alpha'" in capsys.readouterr().err
+
+
 def test_bench_on_a_channel_scenario(tmp_path):
     out = tmp_path / "bench.json"
     args = ("--planners", "coupled-n10", "--steps", 4, "--scenario", "ckm-zones", "--out", out)
