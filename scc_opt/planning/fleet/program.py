@@ -35,12 +35,21 @@ solved by DAQP. The certified bound is the Lagrangian with the QP's slot prices
     - \mu^\top (r - C \hat k) \le \min_X \tilde f,
 
 valid for any ``mu >= 0`` (weak duality and convexity) and separable over UAVs.
+
+The relaxation by slot prices (``exact``; :meth:`FleetSensing._relax_price`) dualizes the
+slot rows in ``s`` itself: for prices ``mu >= 0`` every UAV's program
+``min T_i(s_i) + sum_tau psi(s_{i,tau})`` is convex and uncoupled, ``psi`` a convex
+underestimator of ``J(s) + mu_tau sqrt(s)`` (convex up to ``(4 beta / mu)^2``,
+``FleetObjective.price_terms``), and the sum of their certified bounds minus ``mu' b`` is a
+bound of the node. With budget to spare at the root, every UAV's own program is solved first
+(:meth:`FleetSensing._solve_separately`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,11 +60,15 @@ from ...validation import as_choice, as_int, as_positive
 from ..riccati import finite_horizon_weights
 from ..sensing.branch_bound import branch_and_bound
 from ..sensing.coupling import Coupling
-from .objective import FleetObjective
+from .objective import FleetObjective, _Rows
 
 __all__ = ["FleetSensing", "FleetSensingResult", "slot_coupling", "FLEET_INTEGER_MODES"]
 
 FLEET_INTEGER_MODES = ("round", "exact")
+# nodes between two runs of a relaxation that has stopped winning (FleetSensing.relax)
+_PROBE = 8
+# widest k-interval on which the relaxation in k tries the curvature certificate
+_CURV_WIDTH = 12
 
 
 def slot_coupling(M: int, N: int, budget: float) -> Coupling:
@@ -173,9 +186,11 @@ class FleetSensing:
         self.tol = as_positive("tol", tol, allow_zero=True)
         self.coupling = slot_coupling(M, N, self.budget)
         gammas = []
+        self._terminal_Qs = []
         for i, sc in enumerate(self.scenarios):
             dyn, goal = sc.dynamics, sc.goal
             Qf = goal.Q_goal if terminal_Qs is None else terminal_Qs[i]
+            self._terminal_Qs.append(np.array(Qf))
             w = finite_horizon_weights(
                 np.array(dyn.A),
                 np.array(dyn.B),
@@ -189,6 +204,20 @@ class FleetSensing:
         # relative gap at which a relaxation stops: tight for the search; for "round" the
         # relaxation only gives the start and the reported bound
         self._rtol = max(1e-12, min(1e-9, 1e-2 * self.tol)) if integer == "exact" else 1e-7
+        # which coordinates the relaxation in k takes at k^2 (_curvature_choice): "auto"
+        # (where that is the tighter), "certified" (only where the box certifies
+        # convexity), "all" (every candidate) or "off" (the secant everywhere); every
+        # choice gives a certified bound
+        self.curvature = "auto" if self.integer == "exact" else "off"
+        self.branching = "error"  # or "fractional" (the most fractional sqrt(s))
+        # the Lagrangian relaxation by slot prices (_relax_price) in the search (for one UAV
+        # the relaxation in s does better), and its dual Newton steps at the root and at
+        # the other nodes
+        self._use_price = M > 1
+        # "exact" with budget to spare at the root: try every UAV's own program first
+        self.decompose = True
+        self._subs = None
+        self._price_iters_root, self._price_iters = 6, 0
         self._kmax = np.full(M * N, float(K))
         self._kmin = np.full(M * N, float(self.k_min))
         self.reset()
@@ -199,6 +228,11 @@ class FleetSensing:
         self._mu_s = np.zeros(self.N)
         self._prev = None
         self._prev_s = None
+        self._wins = deque(maxlen=_PROBE)
+        self._nrelax = 0
+        self._probe_gap, self._next_probe = _PROBE, _PROBE
+        self._mu_p = None
+        self._price_cache = {}
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
@@ -223,20 +257,64 @@ class FleetSensing:
         return evaluate
 
     # ------------------------------------------------------------------ relaxation
-    def relax(self, Ws, kl, kh, s0=None, mu0=None):
+    def relax(self, Ws, kl, kh, s0=None, mu0=None, root=False):
         """Certified bound of the node ``[kl, kh]`` (flat (M N,)) -> ``(s, bound, status,
-        seconds)``: the larger of the two relaxations' bounds (in ``k``, module docstring,
-        and in ``s``); ``s`` the point of the one in ``k`` (0 on skipped coordinates).
-        When the point in ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it
-        is the continuous optimum, and the relaxation in ``k`` is skipped."""
-        s_s, lb_s, st_s, dt_s = self._relax_s(Ws, kl, kh, s0, self._mu_s)
-        if not math.isfinite(lb_s):
-            return s_s, lb_s, st_s, dt_s
-        use = np.sqrt(np.maximum(s_s, 0.0)).reshape(self.M, self.N).sum(axis=0)
-        if st_s == "optimal" and np.all(use <= self.budget * (1 + 1e-12)):
-            return s_s, lb_s, st_s, dt_s
-        s_k, lb_k, st_k, dt_k = self._relax_k(Ws, kl, kh, s0, mu0)
-        return s_k, max(lb_s, lb_k), st_k, dt_s + dt_k
+        seconds)``: the largest of the relaxations' bounds (by slot prices, in ``s`` and in
+        ``k``; module docstring); ``s`` the point of the winning one (of the one in ``k``
+        when that ran and the one in ``s`` won; 0 on skipped coordinates). When the point in
+        ``s`` meets the true slot rows ``sum_i sqrt(s_{i,tau}) <= b`` it is the continuous
+        optimum, and nothing else runs.
+
+        Within one search, a relaxation that has not given the largest bound on any of the
+        last nodes is skipped, except on probe nodes (every ``_PROBE``-th, the interval
+        doubling, up to 8 times, while probes confirm the winners): the bound is then the
+        others', as certified."""
+        self._nrelax += 1
+        self._fits = False
+        probe = root or self._nrelax >= self._next_probe or len(self._wins) < _PROBE
+        if probe and not root and len(self._wins) >= _PROBE:
+            # a probe that confirms the winners doubles the interval to the next one
+            self._probe_gap = min(self._probe_gap * 2, 8 * _PROBE)
+            self._next_probe = self._nrelax + self._probe_gap
+        before = set(self._wins)
+        out = {}
+        dt = 0.0
+        for name in ("s", "price", "k"):
+            if name == "price" and not self._use_price:
+                continue
+            if not (probe or name in self._wins):
+                continue
+            if name == "price":
+                mu_p = self._mu_p if self._mu_p is not None else mu0
+                iters = self._price_iters_root if root else self._price_iters
+                r = self._relax_price(Ws, kl, kh, s0, mu_p, iters)[:4]
+            elif name == "s":
+                r = self._relax_s(Ws, kl, kh, s0, self._mu_s)
+            else:
+                r = self._relax_k(Ws, kl, kh, s0, mu0)
+            dt += r[3]
+            if r[0] is None:  # not applicable on this node
+                continue
+            if r[1] == math.inf:
+                return r[0], r[1], r[2], dt
+            out[name] = r
+            if name == "s" and r[2] == "optimal":
+                use = np.sqrt(np.maximum(r[0], 0.0)).reshape(self.M, self.N).sum(axis=0)
+                if np.all(use <= self.budget * (1 + 1e-12)):
+                    self._fits = True
+                    return r[0], r[1], r[2], dt
+        if not out:  # every recorded winner inapplicable here (skips): the one in k
+            r = self._relax_k(Ws, kl, kh, s0, mu0)
+            return r[0], r[1], r[2], dt + r[3]
+        self._points = [r[0] for r in out.values()]
+        win = max(out, key=lambda n: out[n][1])
+        if len(out) > 1:
+            self._wins.append(win)
+            if win not in before:
+                self._probe_gap = _PROBE
+                self._next_probe = self._nrelax + _PROBE
+        pt = out["k"] if win == "s" and "k" in out else out[win]
+        return pt[0], out[win][1], pt[2], dt
 
     def _relax_k(self, Ws, kl, kh, s0=None, mu0=None):
         """The relaxation in ``k`` (module docstring) -> ``(s, bound, status, seconds)``,
@@ -271,18 +349,305 @@ class FleetSensing:
         k0 = np.clip(np.sqrt(np.maximum(np.asarray(s0, float), 1.0)), lo, hi)
         k = _feasible_start(k0, lo, Crow, rhs)
         fixed = hi <= lo
+        exact, gam = self._curvature_choice(Ws, k, kl, kh, Kl, Kh, fixed, sk)
 
         def evaluate(kvec, hess):
             k2 = kvec.reshape(M, N)
             if not hess:
-                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords)
+                f, _ = self.obj.k_relaxed(Ws, k2, Kl, Kh, sk, shift, chords, exact, gam)
                 return float(f.sum()), None, None
-            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords)
+            f, g, Hb = self.obj.k_relaxed_h(Ws, k2, Kl, Kh, sk, shift, chords, exact, gam)
             return float(f.sum()), np.where(fixed, 0.0, g.reshape(-1)), _block_hessian(Hb, fixed)
 
         k, best_lb, status, mu = self._projected_newton(evaluate, k, lo, hi, fixed, Crow, rhs, mu0)
         self._mu = mu
         return np.where(skip_fixed, 0.0, k**2), best_lb, status, time.perf_counter() - t0
+
+    def _solve_separately(self, Ws, t_start):
+        """Every UAV's own program (its slot rows ``k_{i,tau} <= b - (M - 1) k_min``,
+        implied by the fleet's), solved exactly one UAV at a time -> ``(k (M N,),
+        objective, bound, fits, status, nodes, seconds)``. The fleet's feasible set lies
+        in the product of these, so the sum of their certified bounds is a lower bound of
+        the fleet program; when their schedules together meet the slot rows (``fits``)
+        they are its optimum (design.md, "Fleet"), to the sum of their gaps (each UAV's
+        relative tolerance is the fleet's divided by ``M``; the search runs on if the sum
+        exceeds the fleet's tolerance)."""
+        M, N = self.M, self.N
+        if self._subs is None:
+            bi = self.budget - (M - 1) * self.k_min
+            self._subs = [
+                FleetSensing(
+                    [sc],
+                    N,
+                    bi,
+                    allow_skip=self.allow_skip,
+                    terminal_Qs=[self._terminal_Qs[i]],
+                    integer="exact",
+                    node_limit=self.node_limit,
+                    time_limit_s=self.time_limit_s,
+                    tol=self.tol / M,
+                )
+                for i, sc in enumerate(self.scenarios)
+            ]
+        ks, obj, bound, nodes, secs, status = [], 0.0, 0.0, 0, 0.0, "optimal"
+        for i, sub in enumerate(self._subs):
+            left = self.time_limit_s - (time.perf_counter() - t_start)
+            if left <= 0:
+                return None
+            sub.time_limit_s = left
+            sub.set_info_coeffs([self.obj.a[i]])
+            r = sub.solve([Ws[i]])
+            ks.append(r.k[0])
+            obj += r.objective
+            bound += r.bound
+            nodes += r.nodes
+            secs += r.solve_time_s
+            if r.status != "optimal":
+                status = r.status
+        k = np.concatenate(ks).astype(int)
+        fits = bool(self.coupling.feasible(k[None, :])[0])
+        return k, obj, bound, fits, status, nodes, secs
+
+    def _relax_price(self, Ws, kl, kh, s0=None, mu0=None, iters=None):
+        r"""The Lagrangian relaxation of the slot rows in ``s`` (design.md, "Fleet") ->
+        ``(s, bound, status, seconds)``: for prices ``mu >= 0`` (N,), every UAV's
+
+        .. math:: \min_{s_i \in box} T_i(s_i) + \sum_\tau \psi_{i,\tau}(s_{i,\tau}),
+
+        ``psi <= J + mu sqrt(s)`` convex (:meth:`FleetObjective.price_terms`), is a convex
+        program without coupling (all UAVs in one projected-Newton loop, block-diagonal
+        Hessian), and the sum of the certified bounds of these programs minus ``mu' b`` is
+        a lower bound of the node (weak duality). The prices start at ``mu0`` and take
+        ``iters`` dual Newton steps (the slot use's sensitivity to the prices from the
+        UAVs' Hessians); the best bound is kept. Coordinates that may be skipped
+        (``kl = 0 < kh``) are not handled: bound ``-inf``."""
+        t0 = time.perf_counter()
+        M, N, b = self.M, self.N, float(self.budget)
+        iters = self._price_iters if iters is None else iters
+        skip_fixed = kh == 0
+        if np.any((kl == 0) & (kh > 0)):
+            return None, -math.inf, "skipped", time.perf_counter() - t0, mu0
+        klo = np.where(skip_fixed, 1.0, kl)
+        khi = np.where(skip_fixed, 1.0, kh)
+        least = np.where(skip_fixed, 0.0, klo).reshape(M, N).sum(axis=0)
+        if np.any(least > b + 1e-9 * max(1.0, b)):
+            return np.where(skip_fixed, 0.0, klo**2), math.inf, "infeasible", 0.0, mu0
+        lo, hi = klo**2, khi**2
+        Lo, Hi = lo.reshape(M, N), hi.reshape(M, N)
+        sk = skip_fixed.reshape(M, N) if skip_fixed.any() else None
+        chords = ((khi - klo) == 1).reshape(M, N) & ~skip_fixed.reshape(M, N)
+        live = ~skip_fixed.reshape(M, N)
+        KL, KH = kl.reshape(M, N), kh.reshape(M, N)
+        mu = np.zeros(N) if mu0 is None else np.maximum(np.asarray(mu0, float), 0.0)
+        if s0 is None:
+            s0 = np.repeat(self.obj.beta / self.obj.alpha, N)
+        X = np.clip(np.where(skip_fixed, 1.0, np.asarray(s0, float)), lo, hi).reshape(M, N)
+        best = (-math.inf, X.reshape(-1), "optimal", mu)
+        # the programs depend on the covariances and information coefficients too
+        ctx = hash((np.asarray(Ws, dtype=float).tobytes(), self.obj.a.tobytes()))
+        for it in range(iters + 1):
+            # every UAV's program depends on its own box and the prices only: cached
+            lbs = np.empty(M)
+            status = "optimal"
+            todo = []
+            for i in range(M):
+                key = (ctx, i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
+                hit = self._price_cache.get(key)
+                if hit is None:
+                    todo.append(i)
+                else:
+                    X[i], lbs[i] = hit
+            if todo:
+                u = np.array(todo)
+                xs, lb_u, status = self._price_solve(
+                    Ws, u, Lo[u], Hi[u], mu, X[u], chords[u], live[u], sk
+                )
+                if len(self._price_cache) > 20000:
+                    self._price_cache.clear()
+                for j, i in enumerate(todo):
+                    X[i], lbs[i] = xs[j], lb_u[j]
+                    key = (ctx, i, KL[i].tobytes(), KH[i].tobytes(), mu.tobytes())
+                    self._price_cache[key] = (xs[j].copy(), float(lb_u[j]))
+            lb = float(lbs.sum() - mu.sum() * b)
+            if it == iters and lb <= best[0]:
+                break
+            if lb > best[0]:
+                best = (lb, X.reshape(-1).copy(), status, mu)
+                if it == iters:
+                    break
+                step = self._price_step(Ws, X, Lo, Hi, mu, chords, live, sk) - mu
+                scale = 1.0
+            else:  # no better: back to the best prices, half the step
+                scale *= 0.5
+                X = best[1].reshape(M, N).copy()
+            mu = np.maximum(0.0, best[3] + scale * step)
+        lb, x, status, mu = best
+        self._mu_p = mu
+        return np.where(skip_fixed, 0.0, x), lb, status, time.perf_counter() - t0, mu
+
+    def _price_solve(self, Ws, u, Lo, Hi, mu, X0, chords, live, sk):
+        """The priced programs of the UAVs ``u`` (module docstring of
+        :meth:`_relax_price`): one projected-Newton loop, then every UAV's certified bound
+        ``f_i(x_i) + sum_j min over the box of g_j (y_j - x_j)`` (convexity) -> ``(x (U,
+        N), bounds (U,), status)``."""
+        N = self.N
+        U = u.size
+        obj = _Rows(self.obj, u)
+        Wu = [Ws[i] for i in u]
+        sku = None if sk is None else sk[u]
+        MU = np.broadcast_to(mu, (U, N))
+        t = obj.price_terms(MU, Lo, Hi, chords)
+        lo, hi = Lo.reshape(-1), Hi.reshape(-1)
+        fixed = hi <= lo
+
+        def extra(S):
+            e, de, d2e, _ = obj.price_eval(MU, S, t, Lo, Hi, chords)
+            return np.where(live, e, 0.0), np.where(live, de, 0.0), np.where(live, d2e, 0.0)
+
+        def evaluate(svec, hess):
+            S = svec.reshape(U, N)
+            e, de, d2e = extra(S)
+            if not hess:
+                sk1 = None if sku is None else sku[:, None, :]
+                f = obj.forward(Wu, S[:, None, :], sk1, None)[0].sum()
+                return float(f + e.sum()), None, None
+            f, g, Hb = obj.fgh(Wu, S, sku, None)
+            Hb = Hb + d2e[:, :, None] * np.eye(N)[None]
+            return float(f.sum() + e.sum()), (g + de).reshape(-1), _block_hessian(Hb, fixed)
+
+        x, _, status, _ = self._projected_newton(
+            evaluate,
+            X0.reshape(-1).copy(),
+            lo,
+            hi,
+            fixed,
+            np.zeros((0, U * N)),
+            np.zeros(0),
+            np.zeros(0),
+        )
+        S = x.reshape(U, N)
+        f, g = obj.fg(Wu, S[:, None, :], None if sku is None else sku[:, None, :])
+        e, de, _ = extra(S)
+        f = f[:, 0] + e.sum(axis=1)
+        g = np.where(live, g[:, 0] + de, 0.0)
+        step = np.minimum(g * (Lo - S), g * (Hi - S))
+        return S, f + step.sum(axis=1), status
+
+    def _price_step(self, Ws, X, Lo, Hi, mu, chords, live, sk):
+        """One dual Newton step of the prices: ``d use / d mu = -sum_i D_i H_i^{-1} D_i``
+        over every UAV's free coordinates (``D = 1 / (2 sqrt s)``), ``use`` the slot use of
+        the programs' points; projected on ``mu >= 0``."""
+        M, N, b = self.M, self.N, float(self.budget)
+        MU = np.broadcast_to(mu, (M, N))
+        t = self.obj.price_terms(MU, Lo, Hi, chords)
+        _, _, Hb = self.obj.fgh(Ws, X, sk, None)
+        _, _, d2e, u = self.obj.price_eval(MU, X, t, Lo, Hi, chords)
+        Hb = Hb + np.where(live, d2e, 0.0)[:, :, None] * np.eye(N)[None]
+        free = (X > Lo * (1 + 1e-9)) & (X < Hi * (1 - 1e-9)) & live
+        use = np.where(live, u, 0.0).sum(axis=0)
+        Dm = np.zeros((N, N))
+        for i in range(M):
+            fi = np.flatnonzero(free[i])
+            if fi.size == 0:
+                continue
+            d = 1.0 / (2.0 * np.sqrt(X[i, fi]))
+            try:
+                Hinv = np.linalg.inv(Hb[i][np.ix_(fi, fi)])
+            except np.linalg.LinAlgError:
+                continue
+            Dm[np.ix_(fi, fi)] += d[:, None] * Hinv * d[None, :]
+        Dm += 1e-9 * max(1e-12, float(np.abs(np.diag(Dm)).max())) * np.eye(N)
+        return np.maximum(0.0, mu + np.linalg.solve(Dm, use - b))
+
+    def _curvature_choice(self, Ws, k, kl, kh, Kl, Kh, fixed, sk):
+        """Per coordinate of the relaxation in ``k``: ``exact`` (M, N), the coordinates
+        where ``T_i`` is taken at ``k^2`` itself with the convexifying term ``gam`` (M, N)
+        of :meth:`FleetObjective.curvature_gap` (0 where the box certifies convexity),
+        instead of at the secant ``q(k)``; (None, None) if there are none. A coordinate
+        takes ``k^2`` where ``gam`` is below the slope ``-dT/ds`` at the start point ``k``
+        (the secant loses about that slope times ``(k - k_l)(k_h - k)``, the other about
+        ``gam`` times the same); either choice gives a valid bound."""
+        if self.curvature == "off":
+            return None, None
+        M, N = self.M, self.N
+        kl2, kh2 = kl.reshape(M, N), kh.reshape(M, N)
+        # the certificate is loose on wide intervals (design.md): only narrow ones qualify
+        width = kh2 - kl2
+        cand = (kl2 >= 1) & (width >= 2) & (width <= _CURV_WIDTH) & ~fixed.reshape(M, N)
+        if not cand.any():
+            return None, None
+        gam = self.obj.curvature_gap(Ws, np.where(kh2 == 0, 0.0, kl2), kh2)
+        gam = np.where(cand, gam, np.inf)
+        if self.curvature == "certified":
+            exact = cand & (gam <= 0.0)
+        elif self.curvature == "all":
+            exact = cand
+        else:
+            k2 = k.reshape(M, N)
+            S = (k2**2)[:, None, :]
+            _, g = self.obj.fg(Ws, S, None if sk is None else sk[:, None, :])
+            slope = -(g[:, 0] - (self.obj.alpha[:, None] - self.obj.beta[:, None] / k2**2))
+            exact = cand & (gam < slope)
+        if not exact.any():
+            return None, None
+        return exact, np.where(exact, gam, 0.0)
+
+    def _score(self, Ws):
+        """Branching score of a node's coordinates at the relaxed point: what rounding
+        ``k`` costs in the sensing cost (``J(k^2)``'s curvature in ``k`` times the squared
+        distance to the nearest integer, halved), plus what the relaxations lose there: the
+        priced cost's convexification ``J + mu sqrt(s) - psi`` (with the search's last
+        prices; nothing before any), or, with the relaxation by prices off or on a node
+        with a possible skip, the secant's ``-dT/ds (k - k_l)(k_h - k)``."""
+        M, N = self.M, self.N
+        al, be = self.obj.alpha[:, None], self.obj.beta[:, None]
+
+        def score(s, kl, kh):
+            k = np.sqrt(np.maximum(s, 0.0))
+            kk = np.maximum(k, 1.0).reshape(M, N)
+            skip = (s <= 0).reshape(M, N)
+            frac = k - np.floor(k)
+            dist = np.minimum(frac, 1 - frac).reshape(M, N)
+            err = 0.5 * (2 * al + 2 * be / kk**2) * dist**2
+            mu = self._mu_p
+            if self._use_price and mu is None:
+                pass  # no prices yet (the relaxation in s alone has served): rounding only
+            elif self._use_price and not np.any(kl == 0):
+                Lo, Hi = (np.maximum(kl, 1.0) ** 2).reshape(M, N), (kh**2).reshape(M, N)
+                ch = (kh - kl).reshape(M, N) == 1
+                MU = np.broadcast_to(mu, (M, N))
+                t = self.obj.price_terms(MU, Lo, Hi, ch)
+                S = np.clip(kk**2, Lo, Hi)
+                e = self.obj.price_eval(MU, S, t, Lo, Hi, ch)[0]
+                err = err + np.maximum(MU * np.sqrt(S) - e, 0.0)
+            else:
+                _, g = self.obj.fg(
+                    Ws, (kk**2)[:, None, :], skip[:, None, :] if skip.any() else None
+                )
+                slope = np.maximum(-(g[:, 0] - (al - be / kk**2)), 0.0)
+                kf = k.reshape(M, N)
+                err = err + slope * np.maximum(kf - kl.reshape(M, N), 0.0) * np.maximum(
+                    kh.reshape(M, N) - kf, 0.0
+                )
+            return np.where(skip, 0.0, err).reshape(-1) + 1e-12 * (kh - kl)
+
+        return score
+
+    def _split(self, s, kl, kh, j):
+        """Where to split coordinate ``j`` (flat): at ``floor(c)``, ``c = 4 beta / mu`` the
+        end of the range where ``J + mu sqrt(s)`` is convex (with the search's prices), if
+        the interval reaches past it and the relaxed point lies in it; below, the priced
+        relaxation is then exact, above, the chord. None: the default split."""
+        mu = self._mu_p
+        if mu is None or kl[j] < 1:
+            return None
+        i, tau = divmod(int(j), self.N)
+        if mu[tau] <= 0:
+            return None
+        c = math.floor(4.0 * self.obj.beta[i] / mu[tau])
+        if kl[j] <= c < kh[j] and math.sqrt(max(s[j], 0.0)) <= c + 1:
+            return c
+        return None
 
     def _node_data(self, kl, kh):
         """Per coordinate: box ``[lo, hi]`` in s, skip-fixed mask, the secant coefficients,
@@ -514,22 +879,57 @@ class FleetSensing:
             s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
         # "round" takes the relaxation in k alone (its point starts the rounding, its bound
         # is the reported one); "exact" the larger of both bounds at every node
+        self._wins.clear()
+        self._nrelax = 0
+        self._probe_gap, self._next_probe = _PROBE, _PROBE
+        self._price_cache.clear()
+        self._points = []
         relax = self.relax if self.integer == "exact" else self._relax_k
-        s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
+        if self.integer == "exact":
+            s_root, root_lb, _, solve_time = self.relax(
+                Ws, kl0, kh0, s0=s_warm, mu0=self._mu, root=True
+            )
+            root_fits = self._fits
+            if root_fits:
+                self._points = []
+        else:
+            s_root, root_lb, _, solve_time = relax(Ws, kl0, kh0, s0=s_warm, mu0=self._mu)
         self._prev_s = np.where(s_root > 0, s_root, 1.0)
         evaluate = self._evaluator(Ws)
-        # incumbents: the rounded relaxation, and the last plan shifted by one slot
-        starts = [self._round(evaluate, s_root, kl0, kh0)]
+        # incumbents: the rounded relaxation (with "exact", every root relaxation's point),
+        # and the last plan shifted by one slot
+        points = [s_root]
+        if self.integer == "exact":
+            points += [p for p in self._points if p is not s_root]
+        starts = [self._round(evaluate, p, kl0, kh0) for p in points]
         if self._prev is not None:
             prev = np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).reshape(-1)
             starts.append(self._round(evaluate, prev.astype(float) ** 2, kl0, kh0))
         starts = [k for k in starts if k is not None]
         vals = [float(evaluate(k[None, :])[0]) for k in starts]
-        j = int(np.argmin(vals))
-        k, fk = starts[j], vals[j]
-        k, fk = self._local_search(Ws, k, fk)
+        if self.integer == "exact" and len(starts) > 1:  # local search from every start
+            found = [self._local_search(Ws, k, f) for k, f in zip(starts, vals, strict=True)]
+            k, fk = min(found, key=lambda kf: kf[1])
+        else:
+            j = int(np.argmin(vals))
+            k, fk = starts[j], vals[j]
+            k, fk = self._local_search(Ws, k, fk)
         status, nodes, bound = "optimal", 1, min(root_lb, fk)
-        if self.integer == "exact":
+        split = None
+        # the root's continuous optimum (the relaxation in s) leaves budget to spare
+        if self.integer == "exact" and self.M > 1 and self.decompose and root_fits:
+            split = self._solve_separately(Ws, t_start)
+        done = (
+            split is not None
+            and split[3]
+            and split[1] - split[2] <= self.tol * max(1.0, abs(split[1]))
+        )
+        if done:  # the UAVs' own optima fit the slots: the fleet's optimum
+            k, fk, bound, _, status, nodes, solve_time = split
+            bound = min(bound, fk)
+        elif self.integer == "exact":
+            if split is not None and split[3] and split[1] < fk:
+                k, fk = split[0], split[1]  # a better incumbent for the search
             bb = branch_and_bound(
                 kl0,
                 kh0,
@@ -545,6 +945,8 @@ class FleetSensing:
                 t_start=t_start,
                 three_way=True,
                 solve_time=solve_time,
+                branch_score=None if self.branching == "fractional" else self._score(Ws),
+                branch_split=self._split if self._use_price else None,
             )
             k, fk, bound, status, nodes, solve_time = (
                 bb.k,
@@ -554,6 +956,9 @@ class FleetSensing:
                 bb.nodes,
                 bb.solve_time_s,
             )
+            if split is not None:  # the sum of the UAVs' own bounds is a bound too
+                bound = min(fk, max(bound, split[2]))
+                nodes += split[5]
         k = np.asarray(k, dtype=int).reshape(self.M, self.N)
         self._prev = k.copy()
         per = self.per_uav(Ws, k)
