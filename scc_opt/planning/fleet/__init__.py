@@ -1,8 +1,10 @@
 """Fleet planning: several UAVs sharing one base station's subcarriers (design.md, "Fleet").
 
 * :mod:`.objective` -- one UAV's coupled sensing objective with skipped slots;
+* :mod:`.relaxations` -- certified bounds of a node of that program (in ``k``, in ``s``,
+  by slot prices);
 * :mod:`.program` -- the flat program over every UAV's schedule, one budget row per slot
-  (Lagrangian relaxation, rounding, branch and bound);
+  (rounding, local search, branch and bound);
 * :mod:`.allocation` -- the equal and the paper's (proportionally repaired) splits;
 * :mod:`.planners` -- the planner types ``fleet-equal``, ``fleet-paper``, ``fleet-coupled``.
 """
