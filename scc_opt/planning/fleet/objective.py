@@ -335,6 +335,19 @@ class FleetObjective:
         def dphi(x):
             return al - be / x + mu / (2.0 * np.sqrt(x))
 
+        def chord(mask, psi, dpsi, d2psi, u):
+            """``phi`` and the slot use ``sqrt`` replaced by their chords on ``mask``."""
+            l0 = np.where(mask, lo, 1.0)
+            h0 = np.where(mask, hi, 2.0)
+            sl = (phi(h0) - phi(l0)) / (h0 - l0)
+            su = (np.sqrt(h0) - np.sqrt(l0)) / (h0 - l0)
+            return (
+                np.where(mask, phi(l0) + sl * (s - l0), psi),
+                np.where(mask, sl, dpsi),
+                np.where(mask, 0.0, d2psi),
+                np.where(mask, np.sqrt(l0) + su * (s - l0), u),
+            )
+
         J0 = al * s - be * np.log(s)
         dJ0 = al - be / s
         d2J0 = be / s**2
@@ -353,23 +366,9 @@ class FleetObjective:
             d2psi = np.where(lin_t, 0.0, d2psi)
             u = np.where(lin_t, np.sqrt(tt) + (s - tt) / (2.0 * np.sqrt(tt)), u)
             if ch.any():
-                l0 = np.where(ch, lo, 1.0)
-                h0 = np.where(ch, hi, 2.0)
-                sl = (phi(h0) - phi(l0)) / (h0 - l0)
-                psi = np.where(ch, phi(l0) + sl * (s - l0), psi)
-                dpsi = np.where(ch, sl, dpsi)
-                d2psi = np.where(ch, 0.0, d2psi)
-                su = (np.sqrt(h0) - np.sqrt(l0)) / (h0 - l0)
-                u = np.where(ch, np.sqrt(l0) + su * (s - l0), u)
+                psi, dpsi, d2psi, u = chord(ch, psi, dpsi, d2psi, u)
         if chords is not None and chords.any():
-            l0 = np.where(chords, lo, 1.0)
-            h0 = np.where(chords, hi, 2.0)
-            sl = (phi(h0) - phi(l0)) / (h0 - l0)
-            psi = np.where(chords, phi(l0) + sl * (s - l0), psi)
-            dpsi = np.where(chords, sl, dpsi)
-            d2psi = np.where(chords, 0.0, d2psi)
-            su = (np.sqrt(h0) - np.sqrt(l0)) / (h0 - l0)
-            u = np.where(chords, np.sqrt(l0) + su * (s - l0), u)
+            psi, dpsi, d2psi, u = chord(chords, psi, dpsi, d2psi, u)
         return psi - J0, dpsi - dJ0, d2psi - d2J0, u
 
     # ------------------------------------------------------------------ k coordinates
