@@ -30,8 +30,8 @@ import numpy as np
 
 from .errors import ConfigError, SimulationError
 from .fleet import Fleet
-from .inference import Belief, predict, selected_rows
-from .simulation import batch_control_costs, measurement_update
+from .inference import Belief, measurement_update, predict, selected_rows
+from .simulation import batch_control_costs
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 
 __all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]

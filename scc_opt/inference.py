@@ -32,6 +32,8 @@ __all__ = [
     "update",
     "update_selected",
     "selected_rows",
+    "selection_index",
+    "measurement_update",
     "free_energy",
     "gaussian_vfe",
     "posterior_covariance",
@@ -209,6 +211,24 @@ def selected_rows(C: np.ndarray) -> tuple[int, ...] | None:
     return tuple(int(j) for j in np.argmax(C, axis=1))
 
 
+def selection_index(rows: tuple[int, ...]):
+    """An index of the states ``rows`` (from :func:`selected_rows`): a slice when they are
+    adjacent (a view, without numpy's fancy-index copy), else the list ``rows``;
+    ``x[selection_index(rows)] == C @ x``."""
+    if len(rows) == 2 and rows[1] == rows[0] + 1:
+        return slice(rows[0], rows[0] + 2)
+    return list(rows)
+
+
+def measurement_update(m_pred, W_pred, C, rows, r_var, y):
+    """The Kalman update with ``R = diag(r_var)``: :func:`update_selected` when ``C``
+    selects the states ``rows`` (:func:`selected_rows`), :func:`update` when ``rows`` is
+    None."""
+    if rows is None:
+        return update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), y)
+    return update_selected(m_pred, W_pred, rows, r_var, y)
+
+
 def update_selected(
     m_pred: np.ndarray, W_pred: np.ndarray, rows: tuple[int, int], r_var, y: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -229,7 +249,7 @@ def update_selected(
     :class:`numpy.linalg.LinAlgError` when ``S`` is not positive definite.
     """
     j1, j2 = rows
-    sel = slice(j1, j1 + 2) if j2 == j1 + 1 else list(rows)  # a slice: no fancy-index copy
+    sel = selection_index(rows)
     WC = W_pred[:, sel]  # W- C'  (n, 2)
     r1, r2 = float(r_var[0]), float(r_var[1])
     s11 = float(WC[j1, 0]) + r1  # S = C W- C' + R

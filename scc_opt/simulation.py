@@ -29,7 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError, SimulationError
-from .inference import Belief, predict, selected_rows, update, update_selected
+from .inference import (
+    Belief,
+    measurement_update,
+    predict,
+    selected_rows,
+    selection_index,
+)
 from .model import Scenario
 from .planning.base import Planner
 from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
@@ -170,9 +176,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     varying = sens.varying
     snr = np.full(T, float(sens.snr))
     rows = selected_rows(C)  # C reads states `rows`: the update's structured form
-    sel = None if rows is None else list(rows)
-    if rows is not None and rows[1] == rows[0] + 1:
-        sel = slice(rows[0], rows[0] + 2)  # C x as a view, without a fancy-index copy
+    sel = None if rows is None else selection_index(rows)  # C x as x[sel]
 
     def control_costs(n: int) -> np.ndarray:
         """J_c(x_{t+1}, u_t) of the first ``n`` steps, in one batch."""
@@ -265,14 +269,6 @@ def batch_control_costs(err: np.ndarray, u: np.ndarray, Qg, Rg) -> np.ndarray:
     """``J_c = err' Q_goal err + u' R_goal u`` per row of ``err`` (T, 4) and ``u`` (T, 2)
     (shared by the single-UAV and the fleet loops, so their numbers agree bit for bit)."""
     return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
-
-
-def measurement_update(m_pred, W_pred, C, rows, r_var, y):
-    """The Kalman update of a step with ``R = diag(r_var)``: :func:`update_selected` when
-    ``C`` selects the states ``rows`` (:func:`selected_rows`), :func:`update` otherwise."""
-    if rows is None:
-        return update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), y)
-    return update_selected(m_pred, W_pred, rows, r_var, y)
 
 
 def _non_finite(u, x, m, W, jc, vfe) -> str:

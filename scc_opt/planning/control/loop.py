@@ -90,7 +90,7 @@ class ControlLoop:
         if self.exact is self.backend:
             data = self.backend.last_data
             Hu = self.backend.last_Hu  # H @ sol.u, computed once by the backend
-            if data is None:  # the unconstrained efe fast path: |H u + f|_inf computed there
+            if data is None:  # the unconstrained efe fast path: |H u + f|_2 computed there
                 if self.backend.last_residual <= KKT_TOL:  # NaN fails
                     return sol.u, "optimal", None, None
                 data = self.exact.cq.fill(m, W, xd, self.u_prev)

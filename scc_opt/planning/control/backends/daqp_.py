@@ -19,7 +19,6 @@ import math
 import time
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
 from ....errors import ConfigError
 from ....model import NU
@@ -73,17 +72,14 @@ class DaqpBackend:
         self._sense = np.zeros(self._m, dtype=np.int32)
         self._affine = None  # ce: u = -H0^-1 f, built on first use
         self.last_data = self.last_Hu = None
-        self.last_residual = None  # |H u + f|_inf of the unconstrained efe fast path
+        self.last_residual = None  # |H u + f|_2 of the unconstrained efe fast path
 
-    def _linear_solve(self, H, f):
-        if not self.problem.efe:  # ce: H is constant, u = -H^-1 f is one affine map
-            if self._affine is None:
-                self._affine = -np.linalg.inv(self.cq.H0)
-            return self._affine @ f
-        # H is symmetric positive definite (>= the block diagonal of R_goal): one Cholesky
-        # solve by LAPACK directly; numpy.linalg (LU) where LAPACK reports H not PD
-        _, u, info = dposv(H, -f)
-        return np.linalg.solve(H, -f) if info else u
+    def _linear_solve(self, f):
+        """``u = -H^-1 f`` for ``certainty_equivalent`` without rows: ``H`` is constant, so
+        this is one affine map (the unconstrained ``efe`` step is :meth:`_solve_free`)."""
+        if self._affine is None:
+            self._affine = -np.linalg.inv(self.cq.H0)
+        return self._affine @ f
 
     def _solve_free(self, m, W, xd) -> QPSolution:
         """The unconstrained ``efe`` step by :meth:`CondensedQP.free_solution`; the loop's
@@ -115,7 +111,7 @@ class DaqpBackend:
         N = self.problem.N
         t0 = time.perf_counter()
         if self._m == 0:
-            u = self._linear_solve(data.H, data.f)
+            u = self._linear_solve(data.f)
             dt = time.perf_counter() - t0
             lam, iters, status = np.zeros(0), 0, "optimal"
         else:
