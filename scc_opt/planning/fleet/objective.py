@@ -37,6 +37,16 @@ __all__ = ["FleetObjective", "SepTerms"]
 _KNOWN = 1e14
 
 
+def _phi(al, be, mu, x):
+    """The priced sensing cost ``J(s) + mu sqrt(s)`` without ``J``'s constant."""
+    return al * x - be * np.log(x) + mu * np.sqrt(x)
+
+
+def _dphi(al, be, mu, x):
+    """``d/ds`` of :func:`_phi`."""
+    return al - be / x + mu / (2.0 * np.sqrt(x))
+
+
 class SepTerms:
     """Chords of ``J`` on one-step-wide intervals for U UAVs: ``mask``, ``slope``,
     ``icpt`` of shape (U, N); on masked coordinates ``J`` is replaced by
@@ -298,10 +308,10 @@ class FleetObjective:
             return t
 
         def phi(x):
-            return al * x - be * np.log(x) + mu * np.sqrt(x)
+            return _phi(al, be, mu, x)
 
         def dphi(x):
-            return al - be / x + mu / (2.0 * np.sqrt(x))
+            return _dphi(al, be, mu, x)
 
         B = np.where(need, hi, 1.0)
         a_ = np.where(need, lo, 1.0)
@@ -330,10 +340,10 @@ class FleetObjective:
         be = self.beta[:, None]
 
         def phi(x):
-            return al * x - be * np.log(x) + mu * np.sqrt(x)
+            return _phi(al, be, mu, x)
 
         def dphi(x):
-            return al - be / x + mu / (2.0 * np.sqrt(x))
+            return _dphi(al, be, mu, x)
 
         def chord(mask, psi, dpsi, d2psi, u):
             """``phi`` and the slot use ``sqrt`` replaced by their chords on ``mask``."""
@@ -431,7 +441,7 @@ class FleetObjective:
         rep = lambda a: None if a is None else np.repeat(a, N, axis=0)  # noqa: E731
         kc = np.repeat(k.astype(complex), N, axis=0)  # (M N, N)
         kc[np.arange(M * N), np.tile(np.arange(N), M)] += 1j * CSTEP
-        big = _Repeated(self, N)
+        big = _Rows(self, np.repeat(np.arange(self.M), N))
         fc, gc = FleetObjective.k_relaxed(
             big,
             np.repeat(np.asarray(Ws), N, axis=0),
@@ -457,19 +467,10 @@ class FleetObjective:
         return self.forward(Ws, ks**2, skip if skip.any() else None, uavs=uavs)[0]
 
 
-class _Repeated(FleetObjective):
-    """The objective with every UAV repeated ``r`` times (rows ``i r .. i r + r - 1``)."""
-
-    def __init__(self, base: FleetObjective, r: int):  # noqa: D107 - a view, no validation
-        self.M, self.N = base.M * r, base.N
-        self.A, self.ik, self.jf = base.A, base.ik, base.jf
-        for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
-            setattr(self, name, np.repeat(getattr(base, name), r, axis=0))
-
-
 class _Rows(FleetObjective):
-    """The objective of the UAVs ``idx`` alone (a view: rows ``idx`` of every per-UAV
-    array)."""
+    """The objective of the UAVs ``idx`` alone, in that order, repeats allowed (rows
+    ``idx`` of every per-UAV array; e.g. every UAV ``r`` times for ``np.repeat(np.arange(M),
+    r)``)."""
 
     def __init__(self, base: FleetObjective, idx):  # noqa: D107 - a view, no validation
         idx = np.asarray(idx)
