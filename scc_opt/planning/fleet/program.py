@@ -176,11 +176,19 @@ class FleetSensing(FleetRelaxations):
         self._mu_s = np.zeros(self.N)
         self._prev = None
         self._prev_s = None
+        self._mu_p = None
         self._wins = deque(maxlen=_PROBE)
+        self._price_cache = {}
+        self._new_search()
+
+    def _new_search(self) -> None:
+        """Start one solve's search: the relaxations' winner statistics, probe schedule,
+        priced-program cache and root points (the slot prices are kept as warm starts)."""
+        self._wins.clear()
         self._nrelax = 0
         self._probe_gap, self._next_probe = _PROBE, _PROBE
-        self._mu_p = None
-        self._price_cache = {}
+        self._price_cache.clear()
+        self._points = []
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
@@ -410,11 +418,7 @@ class FleetSensing(FleetRelaxations):
             s_warm = np.hstack([p2[:, 1:], p2[:, -1:]]).reshape(-1)
         # "round" takes the relaxation in k alone (its point starts the rounding, its bound
         # is the reported one); "exact" the larger of both bounds at every node
-        self._wins.clear()
-        self._nrelax = 0
-        self._probe_gap, self._next_probe = _PROBE, _PROBE
-        self._price_cache.clear()
-        self._points = []
+        self._new_search()
         relax = self.relax if self.integer == "exact" else self._relax_k
         if self.integer == "exact":
             s_root, root_lb, _, solve_time = self.relax(
