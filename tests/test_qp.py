@@ -359,8 +359,10 @@ def test_kkt_certified_decides_as_kkt_residual(paper):
 
 @pytest.mark.parametrize("scale", [1e-12, 1e-3, 1.0, 1e6])
 def test_unconstrained_woodbury_step_equals_the_dense_form(paper, scale):
-    """The unconstrained efe step that never forms H (Woodbury on H0): u, the residual it
-    certifies with and the objective against the dense form in plain numpy."""
+    """The unconstrained efe step that never forms H: u, the residual it certifies with, the
+    objective and the planned mean against the dense form in plain numpy. Each W is seen
+    three times with different means: the first by Woodbury on H0, the later ones by the
+    maps cached for that W."""
     rng = np.random.default_rng(11)
     N = 8
     planner = make(paper, horizon=N)
@@ -368,21 +370,74 @@ def test_unconstrained_woodbury_step_equals_the_dense_form(paper, scale):
     for step in (0, 5, 40):
         b = random_belief(rng, paper, step)
         W = scale * np.array(b.cov)
-        H, f, Phi, _ = dense_qp(paper, b.mean, W, step, N)
-        u_ref = np.linalg.solve(H, -f)
         xd = planner.control.desired.window(step)
-        u, res, obj, Pm = cq.free_solution(b.mean, W, xd)
-        np.testing.assert_allclose(u, u_ref, rtol=1e-8, atol=1e-10 * np.abs(u_ref).max())
-        np.testing.assert_allclose(res, np.linalg.norm(H @ u + f), atol=1e-9 * np.abs(f).max())
+        for rep in range(3):
+            m = b.mean + (rep > 0) * rng.normal(0, 5, 4)
+            H, f, Phi, G = dense_qp(paper, m, W, step, N)
+            u_ref = np.linalg.solve(H, -f)
+            u, res, obj, mean = cq.free_solution(m, W, xd)
+            assert (cq._free_maps is not None) == (rep > 0)  # which path ran
+            np.testing.assert_allclose(u, u_ref, rtol=1e-8, atol=1e-10 * np.abs(u_ref).max())
+            np.testing.assert_allclose(res, np.linalg.norm(H @ u + f), atol=1e-9 * np.abs(f).max())
+            assert res <= 1e-9 * max(1.0, np.abs(f).max())
+            # objective 1/2 u'Hu + f'u + 1/2 r' Sigma^-1 r, Sigma = C0 + Phi W Phi'
+            r = Phi @ m - paper.desired(np.arange(step + 1, step + N + 1)).ravel()
+            Sigma = np.linalg.inv(cq.C0i) + Phi @ W @ Phi.T
+            const = 0.5 * r @ np.linalg.solve(Sigma, r)
+            obj_ref = 0.5 * u_ref @ H @ u_ref + f @ u_ref + const
+            np.testing.assert_allclose(obj, obj_ref, rtol=1e-8, atol=1e-9 * abs(const))
+            mu = Phi @ m + G @ u_ref
+            np.testing.assert_allclose(mean.ravel(), mu, rtol=1e-9, atol=1e-9 * np.abs(mu).max())
+
+
+def test_unconstrained_ce_step_equals_the_dense_form(paper):
+    """The ce step (maps built once with the QP, no W): u, residual, objective and planned
+    mean against the dense form in plain numpy, over beliefs at W scales 1e-9 to 1e3."""
+    rng = np.random.default_rng(12)
+    N = 7
+    planner = make(paper, horizon=N, objective="certainty_equivalent")
+    cq = planner.control.backend.cq
+    for step in (0, 9, 33):
+        b = random_belief(rng, paper, step)
+        W = 10 ** rng.uniform(-9, 3) * np.array(b.cov)
+        H, f, Phi, G = dense_qp(paper, b.mean, W, step, N, objective="ce")
+        u_ref = np.linalg.solve(H, -f)
+        u, res, obj, mean = cq.free_solution(b.mean, W, planner.control.desired.window(step))
+        np.testing.assert_allclose(u, u_ref, rtol=1e-9, atol=1e-11 * np.abs(u_ref).max())
         assert res <= 1e-9 * max(1.0, np.abs(f).max())
-        # objective 1/2 u'Hu + f'u + 1/2 r' Sigma^-1 r, Sigma = C0 + Phi W Phi'
         r = Phi @ b.mean - paper.desired(np.arange(step + 1, step + N + 1)).ravel()
-        Sigma = np.linalg.inv(cq.C0i) + Phi @ W @ Phi.T
-        const = 0.5 * r @ np.linalg.solve(Sigma, r)
-        obj_ref = 0.5 * u_ref @ H @ u_ref + f @ u_ref + const
-        np.testing.assert_allclose(obj, obj_ref, rtol=1e-8, atol=1e-9 * abs(const))
-        np.testing.assert_allclose(Pm, Phi @ b.mean, rtol=1e-13)
-        np.testing.assert_allclose(r, Pm - xd.ravel(), rtol=1e-12, atol=1e-9)
+        Qbig = np.kron(np.eye(N), paper.goal.Q_goal)
+        obj_ref = 0.5 * u_ref @ H @ u_ref + f @ u_ref + 0.5 * r @ Qbig @ r
+        np.testing.assert_allclose(obj, obj_ref, rtol=1e-9)
+        mu = Phi @ b.mean + G @ u_ref
+        np.testing.assert_allclose(mean.ravel(), mu, rtol=1e-9, atol=1e-9 * np.abs(mu).max())
+
+
+def test_the_cached_maps_belong_to_the_last_w_alone(paper):
+    """A new W (even one bit away) drops the maps; reset forgets them; a run from reset is
+    bit for bit the same whatever ran before it."""
+    planner = make(paper, horizon=6)
+    cq = planner.control.backend.cq
+    b = Belief(np.array(paper.x0), np.array(paper.W0))
+    xd = planner.control.desired.window(0)
+    W = np.array(paper.W0)
+    cq.free_solution(b.mean, W, xd)
+    cq.free_solution(b.mean, W, xd)
+    assert cq._free_maps is not None
+    W2 = W.copy()
+    W2[0, 0] = np.nextafter(W2[0, 0], np.inf)
+    u2 = cq.free_solution(b.mean, W2, xd).u
+    assert cq._free_maps is None
+    H, f, _, _ = dense_qp(paper, b.mean, W2, 0, 6)
+    u_ref = np.linalg.solve(H, -f)
+    np.testing.assert_allclose(u2, u_ref, rtol=1e-9, atol=1e-12 * np.abs(u_ref).max())
+    cq.free_solution(b.mean, W2, xd)
+    planner.reset()
+    assert cq._free_maps is None and cq._free_key is None
+    first = simulate(paper, planner, seed=3, steps=40)
+    again = simulate(paper, planner, seed=3, steps=40)
+    np.testing.assert_array_equal(first.u, again.u)
+    np.testing.assert_array_equal(first.means, again.means)
 
 
 def test_a_failed_fast_certificate_falls_back_to_the_formed_qp(paper, monkeypatch):
@@ -393,8 +448,7 @@ def test_a_failed_fast_certificate_falls_back_to_the_formed_qp(paper, monkeypatc
     real = backend.cq.free_solution
 
     def bad_residual(m, W, xd):
-        u, _, obj, Pm = real(m, W, xd)
-        return u, float("nan"), obj, Pm
+        return real(m, W, xd)._replace(residual=float("nan"))
 
     monkeypatch.setattr(backend.cq, "free_solution", bad_residual)
     b = Belief(np.array(paper.x0), np.array(paper.W0))

@@ -29,6 +29,7 @@ __all__ = ["Plan", "Planner", "PlannerOptions", "register", "planner_types", "pl
 OPTIMAL_STATUSES = ("optimal", "closed_form")
 #: Largest closed-loop step a planner accepts.
 MAX_STEP = 10**9
+_U_SHAPE = (NU,)
 
 
 @dataclass(frozen=True, eq=False, init=False)
@@ -107,8 +108,12 @@ class Plan:
         # the fields' order and defaults, written out: a plan is built every step, and one
         # update of the instance dict costs half of the 15 frozen setattr calls of the
         # generated __init__ (tests/test_planner_guards.py keeps the two in step)
-        u = np.asarray(u, dtype=float).reshape(NU)
-        useq = np.asarray(u_sequence, dtype=float).reshape(-1, NU)
+        u = np.asarray(u, dtype=float)
+        if u.shape != _U_SHAPE:  # a view only where needed
+            u = u.reshape(NU)
+        useq = np.asarray(u_sequence, dtype=float)
+        if useq.ndim != 2 or useq.shape[1] != NU:
+            useq = useq.reshape(-1, NU)
         kseq = np.asarray(k_sequence)
         if kseq.ndim != 1 or kseq.size < 1:
             raise ValueError("k_sequence must be a non-empty 1-D array")
@@ -206,8 +211,8 @@ class Planner(ABC):
         """Return ``plan`` if ``u`` is finite and every ``k`` an integer in
         :attr:`k_bounds`; otherwise raise :class:`~scc_opt.errors.PlanningError` (design.md,
         "Statuses and fallback")."""
-        # a sum is finite only if every term is: one reduction per array
-        if not math.isfinite(plan.u.sum() + plan.u_sequence.sum()):
+        # a sum is finite only if every term is (summed as Python floats: no reductions)
+        if not math.isfinite(sum(plan.u.tolist()) + sum(plan.u_sequence.ravel().tolist())):
             raise PlanningError(
                 f"planner {self.name!r} at step {step}: no finite input, even from the"
                 f" fallback ({plan.status}); the belief is outside the range the model can"
@@ -215,7 +220,7 @@ class Planner(ABC):
             )
         k, (lo, hi) = plan.k_sequence, self.k_bounds
         kl = k.tolist()  # a few Python ints: min/max without two numpy reductions
-        if k.dtype.kind not in "iu" or plan.k_next != kl[0] or not lo <= min(kl) <= max(kl) <= hi:
+        if k.dtype.kind not in "iu" or plan.k_next != kl[0] or min(kl) < lo or max(kl) > hi:
             raise PlanningError(
                 f"planner {self.name!r} at step {step}: subcarriers {k!r} outside {lo}..{hi}"
             )

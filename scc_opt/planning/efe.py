@@ -90,22 +90,24 @@ class EFEPlanner(QPPlanner):
         U, status, sol = res.U, res.status, res.solution
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"
-        info = {"planned_mean": res.mean, "control_note": res.note, **dec.info}
-        plan = Plan(
-            u=U[0],
-            k_next=dec.k[0],
-            u_sequence=U,
-            k_sequence=dec.k,
-            status=status,
-            objective=res.objective,
-            solver=self.control.solver_name,
-            solve_time_s=sol.solve_time_s + dec.solve_time_s,
-            update_time_s=sol.update_time_s,
-            reported_solve_time_s=sol.reported_time_s,
-            iterations=sol.iterations,
-            bound=dec.bound,
-            gap=dec.gap,
-            nodes=dec.nodes,
-            info=info,
+        info = {"planned_mean": res.mean, "control_note": res.note}
+        if dec.info:
+            info.update(dec.info)
+        plan = Plan(  # positional, in the fields' order (a plan is built every step)
+            U[0],  # u
+            dec.k[0],  # k_next
+            U,  # u_sequence
+            dec.k,  # k_sequence
+            status,
+            res.objective,
+            self.control.solver_name,  # solver
+            sol.solve_time_s + dec.solve_time_s,
+            sol.update_time_s,
+            sol.reported_time_s,  # reported_solve_time_s
+            sol.iterations,
+            dec.bound,
+            dec.gap,
+            dec.nodes,
+            info,
         )
         return self.checked(plan, step)

@@ -27,15 +27,16 @@ carries ``c' u_prev``.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg.lapack import dposv, dpotrf
+from scipy.linalg.lapack import dgesv, dposv, dpotrf
 
 from ...model import NU, NX
 from .problem import ControlProblem
 
-__all__ = ["CondensedQP", "CondensedData", "kkt_residual", "kkt_certified"]
+__all__ = ["CondensedQP", "CondensedData", "FreeSolution", "kkt_residual", "kkt_certified"]
 
 
 class CondensedData:
@@ -55,6 +56,21 @@ class CondensedData:
 
     def __repr__(self) -> str:
         return f"CondensedData(n={self.f.size}, rows={self.b.size}, const={self.const!r})"
+
+
+class FreeSolution(NamedTuple):
+    """The unconstrained optimum of :meth:`CondensedQP.free_solution`: ``u``
+    (2N,), ``residual`` ``|H u + f|_2``, the ``objective`` (constants included) and the
+    planned ``mean`` ``mu_1..mu_N`` (N, 4)."""
+
+    u: np.ndarray
+    residual: float
+    objective: float
+    mean: np.ndarray
+
+
+#: ``FreeSolution(*x)`` without the keyword handling of a named tuple's ``__new__``
+_new_tuple = tuple.__new__
 
 
 class CondensedQP:
@@ -101,16 +117,23 @@ class CondensedQP:
             E = self.P0 - self.K0 @ self._Z
             self._E = 0.5 * (E + E.T)  # >= 0: H >= R_blk > 0 for every W
             P0 = 0.5 * (self.P0 + self.P0.T)
-            self._EP0 = np.stack([self._E, P0])  # both congruences by c in one product
+            self._EP0 = np.vstack([self._E, P0])  # E W and P0 W in one product (8, 4)
+            self._I84 = np.vstack([self._I4, self._I4])
             Y = H0i @ self.C0iG.T  # H0^-1 G' C0^-1 (2N, 4N)
             self._Tfree = np.vstack(
                 [-Y, self.K0 @ Y - self.C0iPhi.T, self.C0iG.T, self.C0iPhi.T, self.C0i]
             )
+            self._HKG = np.vstack([H0, self.K0, G])  # H0 u, K0 u, G u in one product
         else:
             self.Qblk = Qblk
             self.QG = Qblk @ G
             self.H0 = G.T @ self.QG + self.R_blk
             self.H0 = 0.5 * (self.H0 + self.H0.T)
+            # the unconstrained ce step is affine in r: u = -H0^-1 G'Q r (free_solution)
+            F = self.QG.T
+            Ur = -sla.cho_solve(sla.cho_factor(self.H0), F)
+            self._ce_maps = self._affine_maps(self.H0, F, Ur, Qblk)
+        self._free_key, self._free_maps = None, None
         self._rows()
 
     def _rows(self):
@@ -197,12 +220,13 @@ class CondensedQP:
                 b += self._Bxd @ xd.ravel()
         return CondensedData(H, f, const, self.A, b, Pm)
 
-    def free_solution(self, m, W, xd):
-        r"""The unconstrained ``efe`` optimum without forming ``H`` (design.md, "The
-        condensed QP") -> ``(u (2N,), residual, objective, free_mean (4N,))``.
+    def free_solution(self, m, W, xd) -> FreeSolution:
+        r"""The unconstrained optimum without forming ``H`` (design.md, "The
+        condensed QP") -> :class:`FreeSolution`.
 
-        With ``W = c c'``, ``B = (W^{-1} + E)^{-1} = c (I + c' E c)^{-1} c'`` and
-        ``D = (W^{-1} + P_0)^{-1} = c (I + c' P_0 c)^{-1} c'`` (two 4x4 Cholesky solves):
+        With ``B = (W^{-1} + E)^{-1} = W (I + E W)^{-1}`` and
+        ``D = (W^{-1} + P_0)^{-1} = W (I + P_0 W)^{-1}`` (two 4x4 LU solves; ``I + E W`` is
+        similar to ``I + W^{1/2} E W^{1/2} >= I``, so neither is singular for ``W > 0``):
 
         .. math::
 
@@ -213,10 +237,27 @@ class CondensedQP:
         ``f = g_0 - K_0' D a`` applied as products (``residual = |rho|_2``, at least the
         ``|rho|_inf`` that :func:`kkt_certified` tests, so ``residual <= tol`` certifies),
         and the objective
-        ``1/2 (u' rho + g_0' u - a' D (K_0 u + a) + r' C_0^{-1} r)``. Equal to
-        :meth:`fill` plus a Cholesky solve, to rounding (tests/test_qp.py); for
-        ``certainty_equivalent`` use :meth:`fill`.
+        ``1/2 (u' rho + g_0' u - a' D (K_0 u + a) + r' C_0^{-1} r)``.
+
+        The same ``W`` twice in a row (bit for bit; the closed loop's covariance reaches
+        its fixed point and stays there) builds, once, the step's affine maps for that
+        ``W``: ``u = U_r r`` and ``f = F r`` with ``F = G' S^{-1}`` and
+        ``U_r = -H^{-1} F``, the optimal value ``1/2 r' V r`` with
+        ``V = S^{-1} - F' H^{-1} F`` (equal to the objective at ``u`` to rounding), and the
+        formed ``H`` for the residual ``rho = H u + f``; every later step with that ``W`` is
+        then two products. For ``certainty_equivalent``
+        (``S^{-1} = Q_blk``, no ``W``) those maps are built once, with the QP. Equal to
+        :meth:`fill` plus a Cholesky solve, to rounding (tests/test_qp.py).
+        :meth:`forget` drops the maps cached for the last ``W``.
         """
+        if not self.d.efe:
+            return self._free_fixed(self._ce_maps, m, xd)
+        key = W.tobytes()
+        if key == self._free_key:
+            if self._free_maps is None:
+                self._free_maps = self._fixed_w_maps(W)
+            return self._free_fixed(self._free_maps, m, xd)
+        self._free_key, self._free_maps = key, None
         nu = self.nu
         Pm = self.Phi @ m  # the planned mean's free part Phi m (4N,)
         r = Pm - xd.ravel()  # Phi m - X_des
@@ -225,23 +266,63 @@ class CondensedQP:
         g0 = T[nu + NX : 2 * nu + NX]
         a = T[2 * nu + NX : 2 * nu + 2 * NX]
         C0ir = T[2 * nu + 2 * NX :]
-        c, info = dpotrf(W, lower=1, clean=1)  # W = c c'
-        if info:
-            c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
-        cT = c.T
-        Mb, Md = cT @ self._EP0 @ c + self._I4  # I + c' E c and I + c' P0 c, both >= I
-        _, p, info = dposv(Mb, cT @ e4, lower=1)
+        # B = (W^-1 + E)^-1 = W (I + E W)^-1 and D = (W^-1 + P0)^-1 = W (I + P0 W)^-1;
+        # I + E W is similar to I + W^1/2 E W^1/2 >= I, so both solves are regular
+        M = self._EP0 @ W + self._I84  # [I + E W; I + P0 W] (8, 4)
+        _, _, x, info = dgesv(M[:NX], e4)
         if info:  # only with non-finite entries; as numpy.linalg
-            p = np.linalg.solve(Mb, cT @ e4)
-        u = ny0 - self._Z @ (c @ p)  # -H0^-1 g0 - Z B e4
-        t4 = self.K0 @ u + a
-        _, q, info = dposv(Md, cT @ t4, lower=1)
+            x = np.linalg.solve(M[:NX], e4)
+        u = ny0 - self._Z @ (W @ x)  # -H0^-1 g0 - Z B e4
+        HKG = self._HKG @ u  # H0 u, K0 u and G u in one product
+        t4 = HKG[nu : nu + NX] + a
+        _, _, y, info = dgesv(M[NX:], t4)
         if info:
-            q = np.linalg.solve(Md, cT @ t4)
-        Dt = c @ q  # D (K0 u + a)
-        rho = self._H0 @ u + g0 - self._K0T @ Dt  # H u + f
+            y = np.linalg.solve(M[NX:], t4)
+        Dt = W @ y  # D (K0 u + a)
+        rho = HKG[:nu] + g0 - self._K0T @ Dt  # H u + f
         obj = 0.5 * float(u @ (rho + g0) - a @ Dt + r @ C0ir)
-        return u, math.sqrt(float(rho @ rho)), obj, Pm
+        mean = Pm + HKG[nu + NX :]
+        res = math.sqrt(float(rho @ rho))
+        return _new_tuple(FreeSolution, (u, res, obj, mean.reshape(self.d.N, NX)))
+
+    def _fixed_w_maps(self, W):
+        """:meth:`_affine_maps` for one ``W`` (:meth:`free_solution`), with
+        ``S^{-1} = C_0^{-1} - C_0^{-1} Phi D Phi' C_0^{-1}``."""
+        c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
+        M = c.T @ self.P0 @ c + self._I4
+        D = c @ np.linalg.solve(M, c.T)  # (W^-1 + P0)^-1
+        KD = self._K0T @ D
+        H = self.H0 - KD @ self.K0
+        H = 0.5 * (H + H.T)
+        F = self.C0iG.T - KD @ self.C0iPhi.T  # G' S^-1
+        Sinv = self.C0i - self.C0iPhi @ D @ self.C0iPhi.T
+        Ur = -sla.cho_solve(sla.cho_factor(H), F)
+        return self._affine_maps(H, F, Ur, Sinv)
+
+    def _affine_maps(self, H, F, Ur, Sinv):
+        """``([U_r; F; V] (8N, 4N), [H; G] (6N, 2N))``: ``u = U_r r``, ``f = F r`` and the
+        optimal value ``1/2 r' V r`` with ``V = S^{-1} + F' U_r = S^{-1} - F' H^{-1} F``
+        (the objective ``1/2 u'Hu + f'u + 1/2 r'S^{-1} r`` at ``u = U_r r``)."""
+        V = Sinv + F.T @ Ur
+        return np.vstack([Ur, F, 0.5 * (V + V.T)]), np.vstack([H, self.G])
+
+    def _free_fixed(self, maps, m, xd) -> FreeSolution:
+        """:meth:`free_solution` from the maps of :meth:`_fixed_w_maps`."""
+        nu = self.nu
+        Pm = self.Phi @ m
+        r = Pm - xd.ravel()
+        T = maps[0] @ r
+        u, f = T[:nu], T[nu : 2 * nu]
+        HG = maps[1] @ u  # H u and G u
+        rho = HG[:nu] + f  # H u + f
+        obj = 0.5 * float(r @ T[2 * nu :])  # the optimal value 1/2 r'V r
+        mean = Pm + HG[nu:]
+        res = math.sqrt(float(rho @ rho))
+        return _new_tuple(FreeSolution, (u, res, obj, mean.reshape(self.d.N, NX)))
+
+    def forget(self) -> None:
+        """Drop the maps :meth:`free_solution` cached for the last ``W``."""
+        self._free_key, self._free_maps = None, None
 
     def objective(self, data: CondensedData, U, Hu=None) -> float:
         """``1/2 U'HU + f'U + const`` at ``U``; ``Hu``, if given, is ``H @ U`` (2N,)."""

@@ -74,6 +74,8 @@ class ControlLoop:
             self.backend if isinstance(self.backend, DaqpBackend) else DaqpBackend(self.problem)
         )
         self.solver_name = getattr(self.backend, "solver_name", None) or self.backend.name
+        # the backend's unconstrained efe step certifies itself (``last_residual``)
+        self._free = self.exact is self.backend and bool(getattr(self.backend, "_free", False))
         self.desired = DesiredTable(scenario, copts.horizon)
         self.u_prev = np.zeros(NU)
 
@@ -140,6 +142,10 @@ class ControlLoop:
             msg = f"numerical_error ({type(exc).__name__})"
             sol = QPSolution(nan, np.full((N, 4), np.nan), msg, float("nan"), 0.0, 0)
         status, U, note, data = sol.status, sol.u, None, None
+        if self._free and status == "optimal" and self.backend.last_residual <= KKT_TOL:
+            # the unconstrained step certified itself (a non-finite u fails): apply it
+            self.u_prev = U[0].copy()
+            return ControlResult(U, status, sol.mean, sol.objective, sol, None)
         # a finite sum means every entry is finite; only otherwise test them one by one
         finite = math.isfinite(U.sum()) or bool(np.isfinite(U).all())
         if status == "optimal" and finite:

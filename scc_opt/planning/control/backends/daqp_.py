@@ -4,9 +4,10 @@ design.md, sections "The condensed QP" and "Backends". Each step fills the conde
 ``min 1/2 U'HU + f'U s.t. A U <= b`` from the belief and hands it to ``daqp.solve``; the
 active set of the previous plan warm-starts the next (``sense = 1`` on the rows active
 before; reset at the start of every run). Without inequality rows the QP is one linear
-solve: for ``efe`` the Woodbury step of :meth:`CondensedQP.free_solution` on the
-prefactored ``H0`` (``H`` is never formed unless its certificate fails), for
-``certainty_equivalent`` one affine map (``H`` constant, inverted once).
+solve, :meth:`CondensedQP.free_solution`: for ``efe`` a Woodbury step on the prefactored
+``H0``, or two products with the maps of a covariance seen the step before; for
+``certainty_equivalent`` two products with maps built once (``H`` constant). ``H`` is
+never formed per step unless that step's certificate fails.
 
 DAQP exit flags map to our statuses: 1 and 2 (optimal, soft optimal) -> ``optimal``, -1
 -> ``infeasible``, -3 -> ``unbounded``, -4 -> ``max_iterations``, -2 -> ``cycling``, -5 ->
@@ -56,8 +57,8 @@ class DaqpBackend:
         self.problem = problem
         self.cq = CondensedQP(problem)
         self._m = self.cq.A.shape[0]
-        # unconstrained efe: solved by Woodbury on the prefactored H0, H never formed
-        self._free = self._m == 0 and problem.efe
+        # unconstrained: CondensedQP.free_solution, H never formed per step
+        self._free = self._m == 0
         self._no_duals = np.zeros(0)
         self._blower = np.full(self._m, -1e30)
         # tight primal tolerance: the KKT certificate allows 1e-9 relative
@@ -68,31 +69,32 @@ class DaqpBackend:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the warm start and the cached factorisation."""
+        """Forget the warm start and the maps cached for the last covariance."""
         self._sense = np.zeros(self._m, dtype=np.int32)
-        self._affine = None  # ce: u = -H0^-1 f, built on first use
+        self.cq.forget()  # the maps cached for the last W
         self.last_data = self.last_Hu = None
-        self.last_residual = None  # |H u + f|_2 of the unconstrained efe fast path
-
-    def _linear_solve(self, f):
-        """``u = -H^-1 f`` for ``certainty_equivalent`` without rows: ``H`` is constant, so
-        this is one affine map (the unconstrained ``efe`` step is :meth:`_solve_free`)."""
-        if self._affine is None:
-            self._affine = -np.linalg.inv(self.cq.H0)
-        return self._affine @ f
+        self.last_residual = None  # |H u + f|_2 of the unconstrained step
 
     def _solve_free(self, m, W, xd) -> QPSolution:
-        """The unconstrained ``efe`` step by :meth:`CondensedQP.free_solution`; the loop's
+        """The unconstrained step by :meth:`CondensedQP.free_solution`; the loop's
         certificate reads ``last_residual`` (and fills the data only if that fails)."""
         t0 = time.perf_counter()
-        u, res, obj, Pm = self.cq.free_solution(m, W, xd)
+        fs = self.cq.free_solution(m, W, xd)
         dt = time.perf_counter() - t0
         self.last_data = self.last_Hu = None
-        self.last_residual = res
-        N = self.problem.N
-        means = (Pm + self.cq.G @ u).reshape(N, -1)
+        self.last_residual = fs.residual
         return QPSolution(
-            u.reshape(N, NU), means, "optimal", obj, dt, 0, violation=0.0, duals=self._no_duals
+            fs.u.reshape(-1, NU),
+            fs.mean,
+            "optimal",
+            fs.objective,
+            dt,
+            0,
+            0.0,
+            math.nan,
+            0.0,
+            None,
+            self._no_duals,
         )
 
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
@@ -110,24 +112,19 @@ class DaqpBackend:
         self.last_Hu = None  # H @ u of the returned point, where computed here
         N = self.problem.N
         t0 = time.perf_counter()
-        if self._m == 0:
-            u = self._linear_solve(data.f)
-            dt = time.perf_counter() - t0
-            lam, iters, status = np.zeros(0), 0, "optimal"
+        x, _, flag, info = self._daqp.solve(
+            data.H, data.f, data.A, data.b, self._blower, self._sense, **self._settings
+        )
+        dt = time.perf_counter() - t0
+        status = DAQP_STATUS.get(int(flag), f"daqp_exitflag_{int(flag)}")
+        u = np.asarray(x, dtype=float)
+        lam = np.asarray(info["lam"], dtype=float)
+        iters = int(info["iterations"])
+        if status == "optimal":  # warm start: the rows active now
+            self._sense = (lam > 0).astype(np.int32)
         else:
-            x, _, flag, info = self._daqp.solve(
-                data.H, data.f, data.A, data.b, self._blower, self._sense, **self._settings
-            )
-            dt = time.perf_counter() - t0
-            status = DAQP_STATUS.get(int(flag), f"daqp_exitflag_{int(flag)}")
-            u = np.asarray(x, dtype=float)
-            lam = np.asarray(info["lam"], dtype=float)
-            iters = int(info["iterations"])
-            if status == "optimal":  # warm start: the rows active now
-                self._sense = (lam > 0).astype(np.int32)
-            else:
-                self._sense[:] = 0
-                u = np.full(NU * N, np.nan) if not np.all(np.isfinite(u)) else u
+            self._sense[:] = 0
+            u = np.full(NU * N, np.nan) if not np.all(np.isfinite(u)) else u
         U = u.reshape(N, NU)
         if math.isfinite(u.sum()) or np.isfinite(u).all():  # a finite sum: all finite
             self.last_Hu = Hu = data.H @ u
@@ -135,9 +132,6 @@ class DaqpBackend:
         else:
             obj = np.nan
         means = (data.free_mean + self.cq.G @ u).reshape(N, -1)
-        if self._m:
-            viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0)))
-            lam = np.maximum(lam, 0.0)
-        else:
-            viol = 0.0
+        viol = float(max(0.0, (data.A @ u - data.b).max(initial=0.0)))
+        lam = np.maximum(lam, 0.0)
         return QPSolution(U, means, status, obj, dt, iters, t_fill, violation=viol, duals=lam)
