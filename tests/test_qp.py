@@ -390,6 +390,38 @@ def test_unconstrained_woodbury_step_equals_the_dense_form(paper, scale):
             np.testing.assert_allclose(mean.ravel(), mu, rtol=1e-9, atol=1e-9 * np.abs(mu).max())
 
 
+@pytest.mark.parametrize("cond", [1e4, 1e8, 1e12])
+def test_unconstrained_step_certifies_itself_on_ill_conditioned_covariances(paper, cond):
+    """Covariances with a condition number up to 1e12 (and a near-rank-one one): the step's
+    own residual certifies (<= 1e-9, as the control loop asks) on the first sighting of W
+    and on the maps cached for it, and u equals the dense solve."""
+    rng = np.random.default_rng(int(np.log10(cond)))
+    N = 10
+    planner = make(paper, horizon=N)
+    cq = planner.control.backend.cq
+    Ws = []
+    for _ in range(8):
+        V = np.linalg.qr(rng.standard_normal((4, 4)))[0]
+        ev = 10 ** rng.uniform(-2, 6, 4)
+        ev[0] = ev.max() / cond
+        Ws.append(V @ np.diag(ev) @ V.T)
+    Ws.append(1e16 * np.ones((4, 4)) + 1e4 * np.diag([0.0, 1.0, 1.0, 1.0]))
+    for step, W in enumerate(Ws):
+        W = 0.5 * (W + W.T)
+        m = np.array(paper.x0) + rng.normal(0, 3, 4)
+        xd = planner.control.desired.window(step)
+        if step < 8:  # the dense form inverts Phi W Phi' + C_0: exact enough up to here
+            H, f, _, _ = dense_qp(paper, m, W, step, N)
+        else:  # entries of 1e16: the condensed data (another factorisation) instead
+            d = cq.fill(m, W, xd, np.zeros(2))
+            H, f = d.H, d.f
+        u_ref = np.linalg.solve(H, -f)
+        for _ in range(2):  # Woodbury, then the cached maps
+            u, res, _, _ = cq.free_solution(m, W, xd)
+            assert res <= 1e-9, (step, res)
+            np.testing.assert_allclose(u, u_ref, rtol=1e-8, atol=1e-9 * np.abs(u_ref).max())
+
+
 def test_unconstrained_ce_step_equals_the_dense_form(paper):
     """The ce step (maps built once with the QP, no W): u, residual, objective and planned
     mean against the dense form in plain numpy, over beliefs at W scales 1e-9 to 1e3."""
@@ -432,6 +464,10 @@ def test_the_cached_maps_belong_to_the_last_w_alone(paper):
     u_ref = np.linalg.solve(H, -f)
     np.testing.assert_allclose(u2, u_ref, rtol=1e-9, atol=1e-12 * np.abs(u_ref).max())
     cq.free_solution(b.mean, W2, xd)
+    bad = np.diag([1.0, -0.5, 1.0, 1.0])  # not PD: refused on every sighting alike
+    for _ in range(2):
+        with pytest.raises(np.linalg.LinAlgError):
+            cq.free_solution(b.mean, bad, xd)
     planner.reset()
     assert cq._free_maps is None and cq._free_key is None
     first = simulate(paper, planner, seed=3, steps=40)

@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg.lapack import dgesv, dposv, dpotrf
+from scipy.linalg.lapack import dposv, dpotrf
 
 from ...model import NU, NX
 from .problem import ControlProblem
@@ -112,13 +112,11 @@ class CondensedQP:
             H0 = 0.5 * (self.H0 + self.H0.T)
             H0i = np.linalg.inv(H0)
             H0i = 0.5 * (H0i + H0i.T)
-            self._H0 = H0
             self._Z = H0i @ self._K0T  # (2N, 4)
             E = self.P0 - self.K0 @ self._Z
             self._E = 0.5 * (E + E.T)  # >= 0: H >= R_blk > 0 for every W
             P0 = 0.5 * (self.P0 + self.P0.T)
-            self._EP0 = np.vstack([self._E, P0])  # E W and P0 W in one product (8, 4)
-            self._I84 = np.vstack([self._I4, self._I4])
+            self._EP0 = np.vstack([self._E, P0])  # E c and P0 c in one product (8, 4)
             Y = H0i @ self.C0iG.T  # H0^-1 G' C0^-1 (2N, 4N)
             self._Tfree = np.vstack(
                 [-Y, self.K0 @ Y - self.C0iPhi.T, self.C0iG.T, self.C0iPhi.T, self.C0i]
@@ -224,9 +222,9 @@ class CondensedQP:
         r"""The unconstrained optimum without forming ``H`` (design.md, "The
         condensed QP") -> :class:`FreeSolution`.
 
-        With ``B = (W^{-1} + E)^{-1} = W (I + E W)^{-1}`` and
-        ``D = (W^{-1} + P_0)^{-1} = W (I + P_0 W)^{-1}`` (two 4x4 LU solves; ``I + E W`` is
-        similar to ``I + W^{1/2} E W^{1/2} >= I``, so neither is singular for ``W > 0``):
+        With ``W = c c'``, ``B = (W^{-1} + E)^{-1} = c (I + c' E c)^{-1} c'`` and
+        ``D = (W^{-1} + P_0)^{-1} = c (I + c' P_0 c)^{-1} c'`` (two 4x4 Cholesky solves of
+        matrices ``>= I``: no loss of accuracy however ill-conditioned ``W`` is):
 
         .. math::
 
@@ -252,38 +250,46 @@ class CondensedQP:
         """
         if not self.d.efe:
             return self._free_fixed(self._ce_maps, m, xd)
-        key = W.tobytes()
+        W = np.asarray(W, dtype=float)
+        key = (W.shape, W.tobytes())  # the maps belong to this exact W
         if key == self._free_key:
             if self._free_maps is None:
                 self._free_maps = self._fixed_w_maps(W)
             return self._free_fixed(self._free_maps, m, xd)
         self._free_key, self._free_maps = key, None
-        nu = self.nu
-        Pm = self.Phi @ m  # the planned mean's free part Phi m (4N,)
+        # np.dot for matrix-vector products: the same BLAS call as @, less per-call cost
+        dot, nu = np.dot, self.nu
+        Pm = dot(self.Phi, m)  # the planned mean's free part Phi m (4N,)
         r = Pm - xd.ravel()  # Phi m - X_des
-        T = self._Tfree @ r
+        T = dot(self._Tfree, r)
         ny0, e4 = T[:nu], T[nu : nu + NX]  # -H0^-1 g0, K0 H0^-1 g0 - a
         g0 = T[nu + NX : 2 * nu + NX]
         a = T[2 * nu + NX : 2 * nu + 2 * NX]
         C0ir = T[2 * nu + 2 * NX :]
-        # B = (W^-1 + E)^-1 = W (I + E W)^-1 and D = (W^-1 + P0)^-1 = W (I + P0 W)^-1;
-        # I + E W is similar to I + W^1/2 E W^1/2 >= I, so both solves are regular
-        M = self._EP0 @ W + self._I84  # [I + E W; I + P0 W] (8, 4)
-        _, _, x, info = dgesv(M[:NX], e4)
-        if info:  # only with non-finite entries; as numpy.linalg
-            x = np.linalg.solve(M[:NX], e4)
-        u = ny0 - self._Z @ (W @ x)  # -H0^-1 g0 - Z B e4
-        HKG = self._HKG @ u  # H0 u, K0 u and G u in one product
-        t4 = HKG[nu : nu + NX] + a
-        _, _, y, info = dgesv(M[NX:], t4)
+        c, info = dpotrf(W, lower=1, clean=1)  # W = c c'
         if info:
-            y = np.linalg.solve(M[NX:], t4)
-        Dt = W @ y  # D (K0 u + a)
-        rho = HKG[:nu] + g0 - self._K0T @ Dt  # H u + f
-        obj = 0.5 * float(u @ (rho + g0) - a @ Dt + r @ C0ir)
-        mean = Pm + HKG[nu + NX :]
-        res = math.sqrt(float(rho @ rho))
-        return _new_tuple(FreeSolution, (u, res, obj, mean.reshape(self.d.N, NX)))
+            c = np.linalg.cholesky(W)  # raises LinAlgError (not PD)
+        cT = c.T
+        Y = dot(self._EP0, c)  # [E c; P0 c] (8, 4)
+        Mb = dot(cT, Y[:NX])  # I + c' E c and I + c' P0 c, both >= I
+        Mb += self._I4
+        Md = dot(cT, Y[NX:])
+        Md += self._I4
+        ce4 = dot(cT, e4)
+        _, p, info = dposv(Mb, ce4, lower=1)
+        if info:  # only with non-finite entries; as numpy.linalg
+            p = np.linalg.solve(Mb, ce4)
+        u = ny0 - dot(self._Z, dot(c, p))  # -H0^-1 g0 - Z B e4
+        HKG = dot(self._HKG, u)  # H0 u, K0 u and G u in one product
+        ct4 = dot(cT, HKG[nu : nu + NX] + a)  # c' (K0 u + a)
+        _, q, info = dposv(Md, ct4, lower=1)
+        if info:
+            q = np.linalg.solve(Md, ct4)
+        Dt = dot(c, q)  # D (K0 u + a)
+        rho = HKG[:nu] + g0 - dot(self._K0T, Dt)  # H u + f
+        obj = 0.5 * float(dot(u, rho + g0) - dot(a, Dt) + dot(r, C0ir))
+        mean = (Pm + HKG[nu + NX :]).reshape(-1, NX)
+        return _new_tuple(FreeSolution, (u, math.sqrt(dot(rho, rho)), obj, mean))
 
     def _fixed_w_maps(self, W):
         """:meth:`_affine_maps` for one ``W`` (:meth:`free_solution`), with
@@ -307,18 +313,18 @@ class CondensedQP:
         return np.vstack([Ur, F, 0.5 * (V + V.T)]), np.vstack([H, self.G])
 
     def _free_fixed(self, maps, m, xd) -> FreeSolution:
-        """:meth:`free_solution` from the maps of :meth:`_fixed_w_maps`."""
-        nu = self.nu
-        Pm = self.Phi @ m
+        """:meth:`free_solution` from :meth:`_affine_maps` (one ``W``'s, or ``ce``'s)."""
+        dot, nu = np.dot, self.nu
+        M_r, M_u = maps
+        Pm = dot(self.Phi, m)
         r = Pm - xd.ravel()
-        T = maps[0] @ r
+        T = dot(M_r, r)
         u, f = T[:nu], T[nu : 2 * nu]
-        HG = maps[1] @ u  # H u and G u
+        HG = dot(M_u, u)  # H u and G u
         rho = HG[:nu] + f  # H u + f
-        obj = 0.5 * float(r @ T[2 * nu :])  # the optimal value 1/2 r'V r
-        mean = Pm + HG[nu:]
-        res = math.sqrt(float(rho @ rho))
-        return _new_tuple(FreeSolution, (u, res, obj, mean.reshape(self.d.N, NX)))
+        obj = 0.5 * float(dot(r, T[2 * nu :]))  # the optimal value 1/2 r'V r
+        mean = (Pm + HG[nu:]).reshape(-1, NX)
+        return _new_tuple(FreeSolution, (u, math.sqrt(dot(rho, rho)), obj, mean))
 
     def forget(self) -> None:
         """Drop the maps :meth:`free_solution` cached for the last ``W``."""

@@ -55,12 +55,12 @@ class DesiredTable:
     def __init__(self, scenario, horizon: int):
         self.scenario, self.N = scenario, horizon
         self._xd = scenario.desired(np.arange(scenario.steps + horizon + 2))
+        self._last = self._xd.shape[0] - horizon - 1  # the last step the table covers
 
     def window(self, step: int) -> np.ndarray:
-        N = self.N
-        if step + N + 1 > self._xd.shape[0]:  # beyond the run: compute the window alone
-            return self.scenario.desired(np.arange(step + 1, step + N + 1))
-        return self._xd[step + 1 : step + N + 1]
+        if step > self._last:  # beyond the run: compute the window alone
+            return self.scenario.desired(np.arange(step + 1, step + self.N + 1))
+        return self._xd[step + 1 : step + self.N + 1]
 
 
 class ControlLoop:
@@ -74,7 +74,7 @@ class ControlLoop:
             self.backend if isinstance(self.backend, DaqpBackend) else DaqpBackend(self.problem)
         )
         self.solver_name = getattr(self.backend, "solver_name", None) or self.backend.name
-        # the backend's unconstrained efe step certifies itself (``last_residual``)
+        # the backend's unconstrained step certifies itself (``last_residual``)
         self._free = self.exact is self.backend and bool(getattr(self.backend, "_free", False))
         self.desired = DesiredTable(scenario, copts.horizon)
         self.u_prev = np.zeros(NU)
@@ -92,9 +92,7 @@ class ControlLoop:
         if self.exact is self.backend:
             data = self.backend.last_data
             Hu = self.backend.last_Hu  # H @ sol.u, computed once by the backend
-            if data is None:  # the unconstrained efe fast path: |H u + f|_2 computed there
-                if self.backend.last_residual <= KKT_TOL:  # NaN fails
-                    return sol.u, "optimal", None, None
+            if data is None:  # the unconstrained step whose own residual failed (_solve)
                 data = self.exact.cq.fill(m, W, xd, self.u_prev)
         else:
             data = self.exact.cq.fill(m, W, xd, self.u_prev)
