@@ -445,6 +445,25 @@ def test_unconstrained_ce_step_equals_the_dense_form(paper):
         np.testing.assert_allclose(mean.ravel(), mu, rtol=1e-9, atol=1e-9 * np.abs(mu).max())
 
 
+@pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
+def test_the_unconstrained_backend_step_fills_every_solution_field(paper, objective):
+    """The backend's unconstrained step builds its QPSolution positionally: every field
+    holds what its name says (the order of the dataclass cannot drift unseen)."""
+    planner = make(paper, horizon=5, objective=objective)
+    be = planner.control.backend
+    b = Belief(np.array(paper.x0), np.array(paper.W0))
+    xd = planner.control.desired.window(0)
+    sol = be.solve(b.mean, b.cov, xd, np.zeros(2))
+    fs = be.cq.free_solution(b.mean, b.cov, xd)
+    assert sol.u.shape == (5, 2) and sol.mean.shape == (5, 4) and sol.status == "optimal"
+    np.testing.assert_allclose(sol.u.ravel(), fs.u, rtol=1e-12)
+    np.testing.assert_allclose(sol.mean, fs.mean, rtol=1e-12)
+    assert sol.objective == pytest.approx(fs.objective, rel=1e-12)
+    assert sol.solve_time_s > 0 and sol.iterations == 0 and sol.update_time_s == 0.0
+    assert np.isnan(sol.reported_time_s) and sol.violation == 0.0 and sol.k is None
+    assert sol.duals.shape == (0,) and be.last_residual == pytest.approx(fs.residual, abs=1e-12)
+
+
 def test_the_cached_maps_belong_to_the_last_w_alone(paper):
     """A new W (even one bit away) drops the maps; reset forgets them; a run from reset is
     bit for bit the same whatever ran before it."""

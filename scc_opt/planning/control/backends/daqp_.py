@@ -83,18 +83,18 @@ class DaqpBackend:
         dt = time.perf_counter() - t0
         self.last_data = self.last_Hu = None
         self.last_residual = fs.residual
-        return QPSolution(
-            fs.u.reshape(-1, NU),
+        return QPSolution(  # positional, in the fields' order (built every step)
+            fs.u.reshape(-1, NU),  # u
             fs.mean,
-            "optimal",
+            "optimal",  # status
             fs.objective,
-            dt,
-            0,
-            0.0,
-            math.nan,
-            0.0,
-            None,
-            self._no_duals,
+            dt,  # solve_time_s
+            0,  # iterations
+            0.0,  # update_time_s
+            math.nan,  # reported_time_s
+            0.0,  # violation
+            None,  # k
+            self._no_duals,  # duals
         )
 
     def unconstrained(self, m, W, xd, u_prev) -> np.ndarray:
