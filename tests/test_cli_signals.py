@@ -60,8 +60,10 @@ def test_public_names_are_unchanged_and_resolve():
 def test_ctrl_c_at_any_moment_exits_130_without_traceback(tmp_path, delay):
     cmd = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "scc_opt"]
     out = tmp_path / "out"
+    # 100 seeds (the file has 20): the run outlasts the longest delay on a fast machine
+    # (the paper table alone takes about 4 s, so at 4 s it could finish first)
     p = subprocess.Popen(
-        [*cmd, "run", "paper-table", "--out", str(out)],
+        [*cmd, "run", "paper-table", "--seeds", "100", "--out", str(out)],
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         text=True,
