@@ -222,9 +222,9 @@ def selection_index(rows: tuple[int, ...]):
 
 def measurement_update(m_pred, W_pred, C, rows, r_var, y):
     """The Kalman update with ``R = diag(r_var)``: :func:`update_selected` when ``C``
-    selects the states ``rows`` (:func:`selected_rows`), :func:`update` when ``rows`` is
-    None."""
-    if rows is None:
+    selects two states ``rows`` (:func:`selected_rows`), :func:`update` otherwise (``rows``
+    None, or another number of measurements)."""
+    if rows is None or len(rows) != 2:
         return update(m_pred, W_pred, C, np.diag([float(v) for v in r_var]), y)
     return update_selected(m_pred, W_pred, rows, r_var, y)
 

@@ -185,10 +185,11 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     def stop(t: int, what: str):
         # a control cost is checked in one batch, so an earlier non-finite one is the
         # first failure (it never stops the loop: nothing downstream reads it)
-        bad = np.flatnonzero(~np.isfinite(control_costs(t)))
+        costs = control_costs(t)
+        bad = np.flatnonzero(~np.isfinite(costs))
         if bad.size:
             t = int(bad[0])
-            what = f"the control cost is not finite ({short_repr(control_costs(t + 1)[t])})"
+            what = f"the control cost is not finite ({short_repr(costs[t])})"
         return SimulationError(what, planner=planner.name, step=t, seed=seed)
 
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0

@@ -3,7 +3,7 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from scc_opt import Belief, ConfigError, Scenario, free_energy, gaussian_vfe, predict, update
-from scc_opt.inference import posterior_covariance
+from scc_opt.inference import measurement_update, posterior_covariance, selected_rows
 
 from .conftest import random_spd
 
@@ -162,3 +162,20 @@ def test_structured_update_raises_on_a_non_pd_innovation():
 
     with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
         update_selected(np.zeros(4), -np.eye(4), (0, 1), np.array([1e-3, 1e-3]), np.zeros(2))
+
+
+def test_measurement_update_with_other_than_two_selected_states_is_the_general_update():
+    """C reading three states (unit rows): the structured update is for two, so the
+    general one runs, and the result equals update() with R = diag(r_var)."""
+    rng = np.random.default_rng(5)
+    C = np.eye(4)[[0, 1, 3]]
+    A = rng.standard_normal((4, 4))
+    W = A @ A.T + np.eye(4)
+    m, y, r_var = rng.standard_normal(4), rng.standard_normal(3), np.array([0.5, 2.0, 1.5])
+    rows = selected_rows(C)
+    assert rows == (0, 1, 3)
+    got = measurement_update(m, W, C, rows, r_var, y)
+    want = update(m, W, C, np.diag(r_var), y)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-13)
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-13)
+    assert got[2] == pytest.approx(want[2], rel=1e-13)
