@@ -17,7 +17,6 @@ measurements, not assertions: nothing here fails on a slow machine.
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 import time
@@ -27,12 +26,15 @@ import numpy as np
 
 from .errors import ConfigError
 from .model import Scenario, load_scenario
+from .outdir import check_output_file, write_output_file
 from .planning.base import Planner
 from .planning.config import PlannerSpec, config_dirs, load_planner_spec
 from .simulation import simulate
 
 __all__ = ["bench_planner", "run_bench", "run_compare", "shipped_planner_names"]
 
+#: The most runs per planner `scc-opt bench --repeat` takes.
+MAX_REPEAT = 1000
 COMPARE_PLANNERS = ["efe-n10", "ce-n10", "efe-n10-limited", "ce-n10-limited"]
 #: The varying channel the channel-dependent planners are also measured on.
 CHANNEL_SCENARIO = {"channel": "path-loss", "path_loss_exponent": 2}
@@ -187,8 +189,9 @@ def run_bench(
     stream = sys.stdout if stream is None else stream
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
-    if repeat < 1:
-        raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
+    if not 1 <= repeat <= MAX_REPEAT:
+        raise ConfigError(f"expected an integer in 1..{MAX_REPEAT}, got {repeat}", field="--repeat")
+    path = check_output_file(out if out else Path("results") / "bench.json")
     specs = _specs(planners)
     scenario = load_scenario(scenario)
     # planners that read the channel also run on a path-loss variant of a constant scenario
@@ -236,7 +239,6 @@ def run_bench(
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "rows": rows,
     }
-    path = Path(out) if out else Path("results") / "bench.json"
     _write_json(path, doc, stream)
     return 0
 
@@ -250,6 +252,7 @@ def run_compare(
 
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
+    path = check_output_file(out if out else Path("results") / "bench-compare.json")
     scenario = Scenario.paper()
     doc = {"scenario": scenario.name, "steps": steps, "planners": {}}
     for name in planners or COMPARE_PLANNERS:
@@ -268,15 +271,12 @@ def run_compare(
             )
         for n in notes:
             print(f"  note: {n}", file=stream)
-    path = Path(out) if out else Path("results") / "bench-compare.json"
     _write_json(path, doc, stream)
     return 0
 
 
 def _write_json(path: Path, doc: dict, stream) -> None:
-    """Write ``doc`` to ``path`` atomically (a temporary file, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    tmp.replace(path)
+    """Write ``doc`` to ``path`` (:func:`~scc_opt.outdir.write_output_file`: atomically,
+    and never over a file the tool did not write)."""
+    write_output_file(path, doc)
     print(f"wrote {path}", file=stream)

@@ -154,7 +154,7 @@ def _cmd_bench(args) -> int:
             args.fleet,
             planners=args.planners,
             sizes=args.uavs,
-            steps=args.steps if args.steps != 200 else 50,
+            steps=50 if args.steps is None else args.steps,
             repeat=args.repeat,
             out=args.out,
             alpha=args.alpha,
@@ -163,11 +163,12 @@ def _cmd_bench(args) -> int:
         raise ConfigError("only with --fleet", field="--uavs")
     if args.alpha is not None:
         raise ConfigError("only with --fleet", field="--alpha")
+    steps = 200 if args.steps is None else args.steps
     if args.compare:
-        return run_compare(planners=args.planners, steps=args.steps, out=args.out)
+        return run_compare(planners=args.planners, steps=steps, out=args.out)
     return run_bench(
         planners=args.planners,
-        steps=args.steps,
+        steps=steps,
         repeat=args.repeat,
         out=args.out,
         scenario=args.scenario,
@@ -213,14 +214,20 @@ def build_parser() -> argparse.ArgumentParser:
     ls.set_defaults(func=_cmd_list)
     b = sub.add_parser("bench", help="per-step plan latency of planners")
     b.add_argument("--planners", nargs="*", help="planner names or paths (default: all shipped)")
-    b.add_argument("--steps", type=int, default=200, help="closed-loop steps per planner")
-    b.add_argument("--repeat", type=int, default=1, help="runs per planner")
+    b.add_argument(
+        "--steps", type=int, help="closed-loop steps per planner (default 200; 50 with --fleet)"
+    )
+    b.add_argument("--repeat", type=int, default=1, help="runs per planner (1..1000)")
     b.add_argument(
         "--scenario",
         default="paper",
         help="scenario name or TOML file (default: paper; e.g. ckm-zones, path-loss)",
     )
-    b.add_argument("--out", help="write the JSON here (default results/bench.json)")
+    b.add_argument(
+        "--out",
+        help="write the JSON here (default results/bench.json); an existing file is replaced"
+        " only if scc-opt bench wrote it; a symlink or any other file is refused",
+    )
     b.add_argument(
         "--compare",
         action="store_true",

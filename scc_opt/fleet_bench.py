@@ -10,14 +10,15 @@ nodes, and the statuses. Timings are measurements, not assertions.
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .bench import MAX_REPEAT
 from .errors import ConfigError
+from .outdir import check_output_file, write_output_file
 
 __all__ = ["bench_fleet", "run_fleet_bench", "DEFAULT_FLEET_PLANNERS", "DEFAULT_SIZES"]
 
@@ -77,8 +78,9 @@ def run_fleet_bench(
     stream = sys.stdout if stream is None else stream
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
-    if repeat < 1:
-        raise ConfigError(f"expected an integer >= 1, got {repeat}", field="--repeat")
+    if not 1 <= repeat <= MAX_REPEAT:
+        raise ConfigError(f"expected an integer in 1..{MAX_REPEAT}, got {repeat}", field="--repeat")
+    path = check_output_file(out if out else Path("results") / "bench-fleet.json")
     base = load_fleet(fleet) if alpha is None else load_fleet(fleet, alpha=alpha)
     sizes = sizes or [m for m in DEFAULT_SIZES if m <= base.M]
     for m in sizes:
@@ -112,8 +114,6 @@ def run_fleet_bench(
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "rows": rows,
     }
-    path = Path(out) if out else Path("results") / "bench-fleet.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    write_output_file(path, doc)
     print(f"wrote {path}", file=stream)
     return 0

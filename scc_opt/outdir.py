@@ -21,6 +21,13 @@ wrote there with its SHA-256. The rules for ``--out DIR``:
 - Always refused: a symlink as ``DIR`` (the tool never writes through a
   link), an existing non-folder, an output name that is a folder, the current
   folder or one of its parents.
+
+A single output file (``scc-opt bench --out FILE``, :func:`check_output_file`,
+:func:`write_output_file`) follows the same rule: it is written only where no
+file is, or over a JSON file the tool wrote (it carries ``"written_by":
+"scc-opt bench"``); a symlink, a folder, any other file, or a parent that is
+not a folder is refused (exit 2) before any work, and nothing is created then.
+The file is written atomically (a temporary sibling, then a rename).
 """
 
 from __future__ import annotations
@@ -40,12 +47,15 @@ from .errors import ConfigError
 from .validation import as_path
 
 __all__ = [
+    "BENCH_MARK",
     "MARKER",
     "OUTPUT_NAMES",
     "SAVED_RUNS",
     "OutputDir",
+    "check_output_file",
     "inspect_output_dir",
     "install_outputs",
+    "write_output_file",
 ]
 
 #: The marker file of a results folder.
@@ -67,7 +77,10 @@ OUTPUT_NAMES = (
     "k_zones.png",
     "uav_costs.png",
 )
+#: The entry of a JSON output file that says the tool wrote it (and may replace it).
+BENCH_MARK = {"written_by": "scc-opt bench"}
 _MAX_MARKER_BYTES = 1 << 20
+_MAX_OWN_FILE_BYTES = 64 << 20
 _FIELD = "--out"
 
 
@@ -374,3 +387,67 @@ def _update(tmp: Path, out: Path, target: OutputDir, new: dict[str, str], info: 
             _remove(out / name)
     os.replace(tmp / MARKER, out / MARKER)
     os.rmdir(tmp)
+
+
+def _own_json(path: Path) -> bool:
+    """Whether ``path`` (a regular file) is a JSON object carrying :data:`BENCH_MARK`."""
+    try:
+        if path.stat().st_size > _MAX_OWN_FILE_BYTES:
+            return False
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    key, val = next(iter(BENCH_MARK.items()))
+    return isinstance(doc, dict) and doc.get(key) == val
+
+
+def check_output_file(path: str | os.PathLike, field: str = _FIELD) -> Path:
+    """Where a JSON output file may be written (module doc); raises :class:`ConfigError`
+    (on ``field``) otherwise. Creates nothing."""
+    path = as_path(field, path)
+    if path.is_symlink():
+        raise ConfigError(f"{path} is a symlink; the tool never writes through a link", field)
+    if path.exists():
+        if not path.is_file():
+            raise ConfigError(f"{path} exists and is not a regular file", field)
+        if not _own_json(path):
+            raise ConfigError(
+                f"{path} exists and was not written by scc-opt bench; the tool never"
+                " overwrites a file it did not create (choose another path)",
+                field,
+            )
+        return path
+    p = path.parent
+    while not os.path.lexists(p):
+        if p.parent == p:
+            break
+        p = p.parent
+    if os.path.lexists(p) and not p.is_dir():
+        raise ConfigError(f"cannot write {path}: {p} is not a folder", field)
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot write {path}: {p} is not writable", field)
+    return path
+
+
+def write_output_file(path: str | os.PathLike, doc: dict, field: str = _FIELD) -> Path:
+    """Write ``doc`` (with :data:`BENCH_MARK`) as JSON at ``path``, if
+    :func:`check_output_file` allows it: the missing parents, then a temporary sibling
+    renamed into place; on an error nothing is left behind."""
+    path = check_output_file(path, field)
+    text = json.dumps({**BENCH_MARK, **doc}, indent=2) + "\n"
+    created = []
+    tmp = None
+    try:
+        created = _make_parents(path)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        _remove_dirs(created)
+        raise ConfigError(f"cannot write {path}: {exc.strerror or exc}", field) from None
+    return path

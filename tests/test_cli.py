@@ -247,6 +247,73 @@ def test_bench_rejects_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "b.json").exists()
 
 
+_TINY_FLEET_BENCH = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--steps", 3)
+
+
+def _user_file(tmp):
+    p = tmp / "b.json"
+    p.write_text("user data\n")
+    return p
+
+
+def _user_folder(tmp):
+    p = tmp / "b.json"
+    p.mkdir()
+    return p
+
+
+def _symlink(tmp):
+    (tmp / "victim.txt").write_text("victim\n")
+    p = tmp / "b.json"
+    p.symlink_to(tmp / "victim.txt")
+    return p
+
+
+def _file_as_parent(tmp):
+    (tmp / "pf").write_text("x\n")
+    return tmp / "pf" / "b.json"
+
+
+@pytest.mark.parametrize(
+    "make, pattern",
+    [
+        (_user_file, "was not written by scc-opt bench"),
+        (_user_folder, "is not a regular file"),
+        (_symlink, "is a symlink"),
+        (_file_as_parent, "is not a folder"),
+    ],
+)
+@pytest.mark.parametrize("fleet", [True, False])
+def test_bench_never_overwrites_what_it_did_not_write(tmp_path, capsys, make, pattern, fleet):
+    out = make(tmp_path)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    args = _TINY_FLEET_BENCH if fleet else ("--planners", "aif-one-step", "--steps", 3)
+    assert run_cli("bench", *args, "--out", out) == 2
+    err = capsys.readouterr().err
+    assert "field '--out'" in err and pattern in err and "Traceback" not in err
+    after = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    assert after == before  # nothing written, nothing changed
+
+
+def test_bench_replaces_its_own_json_and_keeps_the_steps_given(tmp_path):
+    out = tmp_path / "new" / "b.json"
+    args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--out", out)
+    assert run_cli("bench", *args, "--steps", 3) == 0
+    assert json.loads(out.read_text())["written_by"] == "scc-opt bench"
+    assert run_cli("bench", *args, "--steps", 200) == 0  # an explicit 200 is 200, not 50
+    doc = json.loads(out.read_text())
+    assert doc["steps"] == 200 and doc["rows"][0]["slots_measured"] == 199
+    assert sorted(p.name for p in out.parent.iterdir()) == ["b.json"]  # no temporary left
+
+
+@pytest.mark.parametrize("fleet", [True, False])
+def test_bench_caps_the_repeat_count(tmp_path, capsys, fleet):
+    args = _TINY_FLEET_BENCH if fleet else ("--planners", "aif-one-step", "--steps", 3)
+    assert run_cli("bench", *args, "--repeat", 10**8, "--out", tmp_path / "b.json") == 2
+    assert "field '--repeat': expected an integer in 1..1000" in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()
+
+
 def test_fleet_bench_alpha_override(tmp_path, capsys):
     out = tmp_path / "bf.json"
     args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--steps", 3)
