@@ -263,7 +263,7 @@ def _parse_fleet(data: dict, path: Path, src: str):
     ref = data["fleet"]
     if isinstance(ref, dict):
         try:
-            fleet = fleet_from_dict(ref, src, default_name=path.stem)
+            fleet = fleet_from_dict(ref, src, default_name=path.stem, base_dir=path.parent)
         except ConfigError as exc:
             field = f"fleet.{exc.field}" if exc.field else "fleet"
             raise ConfigError(exc.reason, field, src) from None

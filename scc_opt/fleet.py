@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
-from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario
+from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario, resolve_paths
 from .tomlio import read_toml
 from .validation import as_bool, as_int, as_name, as_path, short_repr
 
@@ -128,7 +128,9 @@ class Fleet:
             try:
                 uavs.append(self.base.replace(**{**_uav_defaults(o), "name": nm}))
             except ConfigError as exc:
-                raise ConfigError(exc.reason, f"{where}.{exc.field or ''}".rstrip(".")) from None
+                # a file the entry names (a channel map) keeps its name in the message
+                reason = f"{exc.source}: {exc.reason}" if exc.source else exc.reason
+                raise ConfigError(reason, f"{where}.{exc.field or ''}".rstrip(".")) from None
             names.append(nm)
         s(self, "uav_overrides", ov)
         s(self, "uavs", tuple(uavs))
@@ -214,12 +216,19 @@ class Fleet:
         return self.base
 
 
-def fleet_from_dict(data: dict, source: str, default_name: str = "fleet") -> Fleet:
+def fleet_from_dict(
+    data: dict, source: str, default_name: str = "fleet", base_dir: Path | None = None
+) -> Fleet:
     """A :class:`Fleet` from a parsed fleet table (module docstring); errors name
-    ``source`` and the field."""
+    ``source`` and the field. Relative file paths (``channel_map``), shared or per UAV,
+    are taken relative to ``base_dir`` (the folder of the file holding the table)."""
     if not isinstance(data, dict):
         raise ConfigError(f"expected a table, got {short_repr(data)}", "fleet", source)
-    data = dict(data)
+    data = resolve_paths(dict(data), base_dir)
+    if isinstance(data.get("uav"), list):
+        data["uav"] = [
+            resolve_paths(u, base_dir) if isinstance(u, dict) else u for u in data["uav"]
+        ]
     for key in data:
         if key not in FLEET_KEYS and key not in SCENARIO_OVERRIDES:
             raise ConfigError(
@@ -287,7 +296,9 @@ def load_fleet(name_or_path: str | Path, **overrides) -> Fleet:
         Naming the file and the field.
     """
     path = _find_fleet(name_or_path)
-    fleet = fleet_from_dict(read_toml(path), str(path), default_name=path.stem)
+    fleet = fleet_from_dict(
+        read_toml(path), str(path), default_name=path.stem, base_dir=path.parent
+    )
     if overrides:
         try:
             return fleet.replace(**overrides)

@@ -58,6 +58,32 @@ def test_bad_fleets_name_file_and_field(uavs, top, pattern):
         _fleet(uavs, **top)
 
 
+def test_a_fleet_file_names_its_channel_map_relative_to_itself(tmp_path, monkeypatch):
+    import shutil
+    from pathlib import Path
+
+    maps = Path(so.__file__).resolve().parent.parent / "experiments" / "maps"
+    (tmp_path / "maps").mkdir()
+    shutil.copy(maps / "ckm-zones.toml", tmp_path / "maps" / "ckm.toml")
+    (tmp_path / "fleets").mkdir()
+    body = (
+        'base = "paper"\n[[uav]]\nname = "a"\n[[uav]]\nname = "b"\nchannel = "map"\n'
+        'channel_map = "../maps/ckm.toml"\n'
+    )
+    (tmp_path / "fleets" / "fl.toml").write_text(body)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # not the fleet file's folder
+    fl = load_fleet(tmp_path / "fleets" / "fl.toml")
+    assert fl.uavs[1].sensing.channel == "map" and fl.uavs[0].sensing.channel == "constant"
+    direct = so.channel.load_channel_map(tmp_path / "maps" / "ckm.toml")
+    np.testing.assert_array_equal(fl.uavs[1].sensing.channel_map.offset_db, direct.offset_db)
+    # a map that is not there: the message names the UAV entry and the resolved path
+    (tmp_path / "fleets" / "fl.toml").write_text(body.replace("../maps/", "../nomaps/"))
+    with pytest.raises(ConfigError, match=r"field 'uav\[1\]': .*nomaps.*ckm.toml: file not found"):
+        load_fleet(tmp_path / "fleets" / "fl.toml")
+
+
 def test_skip_allows_a_budget_below_the_fleet_size():
     fl = _fleet([{}, {}, {}], slot_budget=2, allow_skip=True)
     assert fl.k_min == 0 and fl.slot_budget == 2
