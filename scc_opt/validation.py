@@ -304,9 +304,13 @@ def as_pd_matrix(field: str, value, n: int, *, max_cond: float = MAX_CONDITION) 
             " underflows)",
             field=field,
         )
-    if lam_max / lam_min > max_cond:
+    cond = lam_max / lam_min
+    if cond > max_cond:
+        got = f"{cond:.3g}"
+        if float(got) <= max_cond:  # just above the limit: enough digits to show it
+            got = f"{cond:.17g}"
         raise ConfigError(
-            f"expected a condition number <= {max_cond:g}, got {lam_max / lam_min:.3g}"
+            f"expected a condition number <= {max_cond:g}, got {got}"
             f" (eigenvalues {lam_min:.3g} .. {lam_max:.3g})",
             field=field,
         )

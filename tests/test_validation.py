@@ -134,6 +134,15 @@ def test_pd_matrix_limits(diag, pattern):
         as_pd_matrix("Q", diag, 4)
 
 
+def test_condition_just_above_the_limit_is_shown_with_enough_digits():
+    # cond = MAX_CONDITION (1 + 1e-13), which reads '1e+12' to 3 digits
+    top = 1e40 * (1 + 1e-13)
+    with pytest.raises(ConfigError, match=r"<= 1e\+12, got 1000000000000\.\d+ "):
+        as_pd_matrix("Q_goal", [top, top, 1e28, 1e28], 4)
+    with pytest.raises(ConfigError, match=r"<= 1e\+12, got 2e\+12 "):  # 3 digits suffice
+        as_pd_matrix("Q_goal", [1, 1, 1, 2 * MAX_CONDITION], 4)
+
+
 def test_condition_limit_is_inclusive():
     Q = as_pd_matrix("Q", [1, 1, 1, MAX_CONDITION], 4)
     assert Q[3, 3] == MAX_CONDITION
