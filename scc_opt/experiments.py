@@ -269,7 +269,7 @@ def _parse_fleet(data: dict, path: Path, src: str):
             raise ConfigError(exc.reason, field, src) from None
     elif isinstance(ref, str):
         ref = _located(as_str, "fleet", ref, source=src, max_len=4095)
-        as_path("fleet", ref)
+        as_path("fleet", ref, source=src)
         rel = path.parent / ref
         try:
             fleet = load_fleet(rel if ref.endswith(".toml") and _exists(rel) else ref)

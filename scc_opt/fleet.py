@@ -103,7 +103,10 @@ class Fleet:
         s(self, "name", as_name("name", self.name))
         if not isinstance(self.base, Scenario):
             raise ConfigError(f"expected a Scenario, got {short_repr(self.base)}", "base")
-        ov = tuple(dict(o) for o in self.uav_overrides)
+        raw = self.uav_overrides
+        if not isinstance(raw, list | tuple) or not all(isinstance(o, dict) for o in raw):
+            raise ConfigError(f"expected a list of [[uav]] tables, got {short_repr(raw)}", "uav")
+        ov = tuple(dict(o) for o in raw)
         if not 1 <= len(ov) <= MAX_UAVS:
             raise ConfigError(f"expected 1..{MAX_UAVS} [[uav]] entries, got {len(ov)}", "uav")
         uavs, names = [], []
@@ -172,7 +175,11 @@ class Fleet:
         """A copy with shared flat scenario keys, ``slot_budget``, ``allow_skip`` or
         ``uavs`` (keep the first ``uavs`` UAVs) replaced. An explicit ``slot_budget``
         stays; a default one follows ``K``."""
+        name = overrides.pop("name", self.name)  # the fleet's (and its shared scenario's)
+        name = as_name("name", name)
         scen = {k: v for k, v in overrides.items() if k in SCENARIO_OVERRIDES}
+        if name != self.name:
+            scen["name"] = name
         rest = {k: v for k, v in overrides.items() if k not in SCENARIO_OVERRIDES}
         for key in rest:
             if key not in ("slot_budget", "allow_skip", "uavs"):
@@ -186,7 +193,7 @@ class Fleet:
             n = as_int("uavs", rest["uavs"], minimum=1, maximum=len(uav_ov))
             uav_ov = uav_ov[:n]
         return Fleet(
-            name=self.name,
+            name=name,
             base=base,
             uav_overrides=uav_ov,
             slot_budget=rest.get(
@@ -248,7 +255,13 @@ def fleet_from_dict(
     if not isinstance(uav, list) or not uav or not all(isinstance(u, dict) for u in uav):
         raise ConfigError("expected one or more [[uav]] tables", "uav", source)
     name = data.pop("name", default_name)
-    data.pop("description", None)
+    desc = data.pop("description", "")
+    if not isinstance(desc, str) or len(desc) > 10_000:
+        raise ConfigError(
+            f"expected a text of at most 10000 characters, got {short_repr(desc)}",
+            "description",
+            source,
+        )
     budget = data.pop("slot_budget", None)
     skip = data.pop("allow_skip", False)
     try:
@@ -269,6 +282,8 @@ def _find_fleet(name_or_path) -> Path:
     p = as_path("fleet", name_or_path)
     if p.is_file():
         return p
+    if p.exists():  # a folder or a device: not "no such file"
+        raise ConfigError("not a regular file (a fleet file is a TOML file)", source=str(p))
     if p.suffix != ".toml":
         for d in config_dirs("experiments"):
             c = d / "fleets" / f"{p.name}.toml"

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError, SimulationError
+from .errors import ConfigError, PlanningError, SimulationError
 from .fleet import Fleet
 from .inference import Belief, measurement_update, predict, selected_rows
 from .simulation import batch_control_costs
@@ -218,7 +218,10 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
             else:
                 beliefs.append(Belief.trusted(means[t, i], covs[t, i]))
         t0 = time.perf_counter()
-        plan = planner.plan(beliefs, t)
+        try:
+            plan = planner.plan(beliefs, t)
+        except PlanningError as exc:  # with the run's planner and seed
+            raise stop(t, exc.reason) from None
         t_plan[t] = time.perf_counter() - t0
         k_all = np.asarray(plan.k)
         if (

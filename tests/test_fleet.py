@@ -262,6 +262,37 @@ def test_a_fleet_planner_needs_a_fleet():
     assert isinstance(load_fleet("fleet-4"), Fleet)
 
 
+def test_a_fleet_needs_a_fleet_planner_and_names_are_paths():
+    fl = load_fleet("fleet-4")
+    with pytest.raises(ConfigError, match=r"efe-n10.toml: field 'planner': .* plans one UAV"):
+        so.load_planner("efe-n10", fl)
+    with pytest.raises(ConfigError, match=r"field 'planner': expected a path, got 5"):
+        so.load_planner(5, fl)
+    with pytest.raises(ConfigError, match=r"field 'control': nope: no such planner file"):
+        so.load_planner("fleet-equal", fl, control="nope")
+
+
+def test_fleet_construction_and_renaming_are_validated():
+    with pytest.raises(ConfigError, match=r"field 'uav': expected a list of \[\[uav\]\] tables"):
+        Fleet("x", so.Scenario.paper(), None)
+    with pytest.raises(ConfigError, match=r"field 'uav': expected a list"):
+        Fleet("x", so.Scenario.paper(), [1])
+    fl = load_fleet("fleet-4", name="renamed")
+    assert fl.name == "renamed" and fl.base.name == "renamed"
+    with pytest.raises(ConfigError, match=r"field 'name': expected a plain name"):
+        load_fleet("fleet-4", name="a/b")
+    with pytest.raises(ConfigError, match=r"test: field 'description': expected a text"):
+        _fleet([{}], description=5)
+
+
+def test_a_failing_control_planner_names_the_uav_and_the_run():
+    # UAV b starts from a covariance the control QP cannot plan with (design.md, "Fleet")
+    fl = _fleet([{"name": "a"}, {"name": "b", "W0": [1e45] * 4}])
+    planner = so.load_planner("fleet-equal", fl)
+    with pytest.raises(ConfigError, match=r"planner 'fleet-equal', seed 3\): UAV 'b': planner"):
+        simulate_fleet(fl, planner, seed=3, steps=5)
+
+
 # -- a position-dependent channel (design.md, "Channel models") ---------------------------
 
 

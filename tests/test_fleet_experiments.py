@@ -89,6 +89,12 @@ def test_experiment_runs_equal_direct_fleet_runs():
         (FLEET.replace("slot_budget = 40", "slot_budget = 1"), r"field 'fleet.slot_budget'"),
         (FLEET + "[sweep]\nuavs = [1, 3]\n", r"field 'sweep.uavs'"),
         ('fleet = "nope"\nplanners = ["fleet-equal"]\n', r"field 'fleet'.*no such fleet"),
+        ('fleet = ""\nplanners = ["fleet-equal"]\n', r"field 'fleet': expected a path, got an"),
+        ('fleet = "."\nplanners = ["fleet-equal"]\n', r"field 'fleet': \.: not a regular file"),
+        (
+            FLEET.replace("slot_budget = 40", "slot_budget = 40\ndescription = 5"),
+            r"field 'fleet.description': expected a text",
+        ),
     ],
 )
 def test_bad_fleet_experiments_exit_2_and_write_nothing(tmp_path, capsys, text, pattern):

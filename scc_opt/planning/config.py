@@ -19,6 +19,7 @@ from typing import Any
 from ..errors import ConfigError
 from ..model import Scenario
 from ..tomlio import read_toml
+from ..validation import as_path
 from .base import Planner, planner_class
 
 __all__ = ["PlannerSpec", "load_planner_spec", "load_planner", "config_dirs", "find_config"]
@@ -36,7 +37,7 @@ def config_dirs(kind: str) -> list[Path]:
 
 def find_config(kind: str, name_or_path: str | Path, relative_to: Path | None = None) -> Path:
     """Resolve a config given as a path or as a bare name (``"greedy"``)."""
-    p = Path(name_or_path)
+    p = as_path(kind[:-1], name_or_path)
     candidates = [p]
     if relative_to is not None and not p.is_absolute():
         candidates.append(relative_to / p)
@@ -76,6 +77,17 @@ class PlannerSpec:
         )
 
     def build(self, scenario: Scenario) -> Planner:
+        from ..fleet import Fleet
+        from .fleet.planners import FLEET_TYPES, is_fleet_type
+
+        if isinstance(scenario, Fleet) and not is_fleet_type(self.type):
+            raise ConfigError(
+                f"planner {self.name!r} (type {self.type!r}) plans one UAV; a fleet needs a"
+                f" fleet planner (type {' / '.join(FLEET_TYPES)}, e.g. fleet-coupled), whose"
+                " 'control' names the UAVs' planner",
+                field="planner",
+                source=self.source,
+            )
         cls = planner_class(self.type, self.source)
         opts = cls.Options.parse(dict(self.options), self.source)
         try:

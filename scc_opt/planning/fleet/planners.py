@@ -85,7 +85,10 @@ class FleetOptions(PlannerOptions):
         as_str("control", self.control, max_len=4095)
         from ..config import load_planner_spec
 
-        spec = load_planner_spec(self.control)
+        try:
+            spec = load_planner_spec(self.control)
+        except ConfigError as exc:  # the option that named it, then the file's own error
+            raise ConfigError(str(exc), field="control") from None
         if is_fleet_type(spec.type):
             raise ConfigError("expected a single-UAV control planner", field="control")
 
@@ -129,7 +132,13 @@ class FleetPlanner:
         fl = self.fleet
         if len(beliefs) != fl.M:
             raise ConfigError(f"expected {fl.M} beliefs, got {len(beliefs)}", "beliefs")
-        plans = tuple(p.plan(b, step) for p, b in zip(self.controls, beliefs, strict=True))
+        plans = []
+        for name, p, b in zip(fl.uav_names, self.controls, beliefs, strict=True):
+            try:
+                plans.append(p.plan(b, step))
+            except PlanningError as exc:  # name the UAV whose control planner failed
+                raise PlanningError(f"UAV {name!r}: {exc.reason}") from None
+        plans = tuple(plans)
         ksched, diag = self.allocate(beliefs, plans, step)
         ksched = np.asarray(ksched, dtype=int)
         k = ksched[:, 0]
