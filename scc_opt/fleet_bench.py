@@ -74,6 +74,7 @@ def run_fleet_bench(
     ``sizes`` (with ``alpha``, the fleet's shared ``alpha`` overridden); print a table and
     write JSON (default ``results/bench-fleet.json``)."""
     from .fleet import load_fleet
+    from .planning.config import load_planner
 
     stream = sys.stdout if stream is None else stream
     if steps < 2:
@@ -86,6 +87,9 @@ def run_fleet_bench(
     for m in sizes:
         if not 1 <= m <= base.M:
             raise ConfigError(f"expected fleet sizes in 1..{base.M}, got {m}", field="--uavs")
+    names = planners or DEFAULT_FLEET_PLANNERS
+    for name in names:  # every planner checked before the first is timed
+        load_planner(name, base)
     rows = []
     print(
         f"{'planner':<24} {'M':>3} {'plan med':>9} {'p95':>9} {'gap max':>9} {'rel gap':>9}"
@@ -94,7 +98,7 @@ def run_fleet_bench(
     )
     for m in sizes:
         fl = base.replace(uavs=m)
-        for name in planners or DEFAULT_FLEET_PLANNERS:
+        for name in names:
             r = bench_fleet(name, fl, steps, repeat)
             rows.append(r)
             gap = f"{r['gap']['max']:>9.2e}" if "gap" in r else f"{'-':>9}"

@@ -314,6 +314,15 @@ def test_bench_caps_the_repeat_count(tmp_path, capsys, fleet):
     assert not (tmp_path / "b.json").exists()
 
 
+def test_fleet_bench_checks_every_planner_before_timing(tmp_path, capsys):
+    args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "efe-n10")
+    assert run_cli("bench", *args, "--steps", 3, "--out", tmp_path / "b.json") == 2
+    cap = capsys.readouterr()
+    assert "field 'planner'" in cap.err and "plans one UAV" in cap.err
+    assert cap.out == ""  # refused before the table starts
+    assert not (tmp_path / "b.json").exists()
+
+
 def test_fleet_bench_alpha_override(tmp_path, capsys):
     out = tmp_path / "bf.json"
     args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--steps", 3)
