@@ -15,7 +15,11 @@ The class must subclass :class:`scc_opt.Planner`, implement ``plan(belief, step)
 and have an ``Options`` dataclass subclassing :class:`scc_opt.PlannerOptions` (the keys of
 the planner TOML besides ``type``, ``name`` and ``description``). A plugin that cannot be
 imported, is not such a class, or rejects its options raises :class:`ConfigError` naming the
-plugin (the CLI prints it on one line and exits with code 2).
+plugin (the CLI prints it on one line and exits with code 2). In the loop, a plugin's
+``plan`` or ``reset`` that raises (or calls ``sys.exit``), or a ``plan`` that returns
+anything but a :class:`~scc_opt.Plan` with a finite ``u`` and integer ``k`` in range
+(:meth:`~scc_opt.Planner.checked`), raises :class:`~scc_opt.errors.PlanningError` naming the
+plugin and the step: the run stops with exit 2, nothing written. Ctrl-C passes through.
 
 Built-in type names take precedence over entry points of the same name.
 """
@@ -29,8 +33,8 @@ import inspect
 import re
 from typing import Any
 
-from .errors import ConfigError
-from .planning.base import Planner, PlannerOptions, planner_types
+from .errors import ConfigError, PlanningError
+from .planning.base import Plan, Planner, PlannerOptions, planner_types
 
 __all__ = ["GROUP", "entry_point_types", "load_planner_type", "plugin_source_files"]
 
@@ -71,7 +75,7 @@ def _import_ref(ref: str, label: str, source: str | None) -> Any:
     importlib.invalidate_caches()  # the plugin may have been written after start-up
     try:
         obj: Any = importlib.import_module(module_name)
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:  # a module that exits on import is broken too
         raise ConfigError(
             f"{label}: cannot import module {module_name!r} ({_one_line(exc)})",
             field="type",
@@ -170,12 +174,38 @@ def _guarded(cls: type[Planner], label: str) -> type[Planner]:
         except Exception as exc:
             raise ConfigError(f"{label} could not be built ({_one_line(exc)})") from None
 
+    def plan(self, belief, step):
+        try:
+            out = cls.plan(self, belief, step)
+        except PlanningError as exc:
+            raise PlanningError(f"{label}: {exc.reason}") from None
+        except (Exception, SystemExit) as exc:  # not KeyboardInterrupt: Ctrl-C stops the run
+            raise PlanningError(
+                f"{label} at step {step}: plan() failed ({_one_line(exc)})"
+            ) from None
+        if not isinstance(out, Plan):
+            raise PlanningError(
+                f"{label} at step {step}: plan() returned {type(out).__name__}, expected a Plan"
+            )
+        try:
+            return self.checked(out, step)
+        except PlanningError as exc:
+            raise PlanningError(f"{label}: {exc.reason}") from None
+
+    def reset(self, rng=None):
+        try:
+            cls.reset(self, rng)
+        except (Exception, SystemExit) as exc:
+            raise PlanningError(f"{label}: reset() failed ({_one_line(exc)})") from None
+
     return type(
         cls.__name__,
         (cls,),
         {
             "Options": options_cls,
             "__init__": __init__,
+            "plan": plan,
+            "reset": reset,
             "__module__": cls.__module__,
             "__qualname__": cls.__qualname__,
             "plugin_class": cls,

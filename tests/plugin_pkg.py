@@ -20,6 +20,8 @@ SOURCE = textwrap.dedent(
     import time
     from dataclasses import dataclass
 
+    import numpy as np
+
     import scc_opt as so
 
 
@@ -33,6 +35,7 @@ SOURCE = textwrap.dedent(
             gain: float = 1.0
             log: str = ""
             die_marker: str = ""
+            misbehave: str = ""  # how plan()/reset() break, for the tests of the guards
 
             def __post_init__(self):
                 if not self.gain > 0:
@@ -43,6 +46,8 @@ SOURCE = textwrap.dedent(
             self._inner = so.load_planner("aif-one-step", scenario)
 
         def reset(self, rng=None):
+            if self.options.misbehave == "reset-raises":
+                raise KeyError("no state")
             super().reset(rng)
             self._inner.reset(rng)
             if self.options.log:
@@ -60,11 +65,21 @@ SOURCE = textwrap.dedent(
                 time.sleep(delay)
             p = self._inner.plan(belief, step)
             g = self.options.gain
+            bad = self.options.misbehave if step == 2 else ""
+            if bad == "raises":
+                raise RuntimeError("plan boom")
+            if bad == "exits":
+                raise SystemExit(0)
+            if bad == "returns-none":
+                return None
+            k_next = {"k-float": 3.5, "k-bool": True, "k-nan": float("nan")}.get(bad, p.k_next)
+            u = np.zeros(3) if bad == "u3" else p.u * g
+            k_seq = p.k_sequence + 1 if bad == "k-mismatch" else p.k_sequence
             return so.Plan(
-                u=p.u * g,
-                k_next=p.k_next,
+                u=u,
+                k_next=k_next,
                 u_sequence=p.u_sequence * g,
-                k_sequence=p.k_sequence,
+                k_sequence=k_seq,
                 status=p.status,
             )
 

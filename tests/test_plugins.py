@@ -89,6 +89,49 @@ def test_broken_plugin_exits_2_naming_it(tmp_path, monkeypatch, capsys, case):
     assert not out.exists() and not (tmp_path / ".out.work").exists()
 
 
+MISBEHAVING = {
+    "raises": r"at step 2: plan\(\) failed \(RuntimeError: plan boom\)",
+    "exits": r"at step 2: plan\(\) failed \(SystemExit: 0\)",
+    "returns-none": r"at step 2: plan\(\) returned NoneType, expected a Plan",
+    "k-float": r"at step 2: plan\(\) failed \(ValueError: k_next must be an integer, got 3\.5\)",
+    "k-bool": r"at step 2: plan\(\) failed \(ValueError: k_next must be an integer, got True\)",
+    "k-nan": r"at step 2: plan\(\) failed \(ValueError: cannot convert float NaN",
+    "u3": r"at step 2: plan\(\) failed \(ValueError: cannot reshape",
+    "k-mismatch": r": planner 'p' at step 2: subcarriers array\(\[\d+\]\) outside 1\.\.64",
+    "reset-raises": r": reset\(\) failed \(KeyError: 'no state'\)",
+}
+
+
+@pytest.mark.parametrize(
+    "how, workers", [(h, 1) for h in sorted(MISBEHAVING)] + [("raises", 2), ("exits", 2)]
+)
+def test_a_misbehaving_plugin_stops_the_run_with_exit_2(
+    tmp_path, monkeypatch, capsys, how, workers
+):
+    monkeypatch.syspath_prepend(str(write_package(tmp_path / "site", "user_pkg_mis")))
+    pl = write_planner(tmp_path / "p.toml", "user_pkg_mis:Echo", misbehave=how)
+    exp = _experiment(tmp_path, [pl], seeds=2, steps=5)
+    out = tmp_path / "out"
+    assert run_cli("run", exp, "--out", out, "--workers", workers) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("scc-opt: error: plugin planner 'user_pkg_mis:Echo'"), err
+    assert re.search(MISBEHAVING[how], err[-1]), err[-1]
+    assert not any("Traceback" in line for line in err)
+    assert not out.exists()
+
+
+def test_a_plugin_module_that_exits_on_import_is_refused(tmp_path, monkeypatch, capsys):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "user_exits_on_import.py").write_text("import sys\nsys.exit(0)\n")
+    monkeypatch.syspath_prepend(str(site))
+    pl = write_planner(tmp_path / "p.toml", "user_exits_on_import:P")
+    exp = _experiment(tmp_path, [pl])
+    assert run_cli("run", exp, "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    assert "cannot import module 'user_exits_on_import' (SystemExit: 0)" in err
+
+
 def test_broken_entry_point_names_it(tmp_path, monkeypatch, capsys):
     site = tmp_path / "site"
     dist = site / "broken_ep-0.1.dist-info"

@@ -117,9 +117,12 @@ class Plan:
         kseq = np.asarray(k_sequence)
         if kseq.ndim != 1 or kseq.size < 1:
             raise ValueError("k_sequence must be a non-empty 1-D array")
+        kn = int(k_next)
+        if kn != k_next or type(k_next) is bool:  # 3.5, "8" or True are not a count
+            raise ValueError(f"k_next must be an integer, got {k_next!r}")
         self.__dict__.update(
             u=u,
-            k_next=int(k_next),
+            k_next=kn,
             u_sequence=useq,
             k_sequence=kseq,
             status=status,
