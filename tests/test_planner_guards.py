@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario
+from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario, simulate
 from scc_opt.bench import shipped_planner_names
 from scc_opt.errors import PlanningError
 
@@ -87,6 +87,14 @@ def test_extreme_mean_gives_finite_plan_or_planning_error(name):
             assert f"planner '{name}' at step 0" in str(exc)
         else:
             assert np.all(np.isfinite(plan.u_sequence))
+
+
+@pytest.mark.parametrize("name", ["aif-one-step", "fixed-k", "random-sensing"])
+def test_closed_form_on_a_covariance_it_cannot_invert_is_a_planning_error(name):
+    # from W0 = 1e49 I the first posterior makes S_u singular in floating point
+    sc = Scenario.paper().replace(W0=[1e49] * 4)
+    with pytest.raises(PlanningError, match=rf"planner '{name}' at step 1: .*\(numerical_error\)"):
+        simulate(sc, load_planner(name, sc), seed=0, steps=5)
 
 
 def test_checked_refuses_non_finite_and_out_of_range_plans():

@@ -132,8 +132,12 @@ class _OneStep(Planner):
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)
         t0 = time.perf_counter()
+        status = "closed_form"
         with np.errstate(all="ignore"):  # overflow is caught by `checked`, not warned
-            u, obj = self._control(belief, step)
+            try:
+                u, obj = self._control(belief, step)
+            except np.linalg.LinAlgError:  # S_u singular in floats (a huge W): refused by `checked`
+                u, obj, status = np.full(2, np.nan), float("nan"), "numerical_error"
         k = self._k_next()
         dt = time.perf_counter() - t0
         plan = Plan(
@@ -141,7 +145,7 @@ class _OneStep(Planner):
             k_next=k,
             u_sequence=u[None, :],
             k_sequence=np.array([k]),
-            status="closed_form",
+            status=status,
             objective=obj,
             solver="closed-form",
             solve_time_s=dt,
