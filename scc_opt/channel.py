@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .tomlio import read_toml
-from .validation import frozen_array
+from .validation import as_numeric_array, frozen_array
 
 __all__ = ["ChannelMap", "load_channel_map", "CHANNELS", "RHO_CLAMP", "MAX_OFFSET_DB"]
 
@@ -126,9 +126,9 @@ def _axis(value, name: str, src: str | None) -> np.ndarray:
     if not isinstance(value, list | tuple | np.ndarray):
         raise ConfigError("expected a list of numbers (metres)", field=name, source=src)
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError("expected a flat list of numbers (metres)", name, src) from None
+        arr = as_numeric_array(name, value, "a flat list of numbers (metres)")
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, name, src) from None
     if arr.ndim != 1 or not 2 <= arr.size <= _MAX_NODES:
         raise ConfigError(
             f"expected a flat list of 2 to {_MAX_NODES} numbers, got shape {arr.shape}", name, src
@@ -163,9 +163,9 @@ def _grid(value, nx: int, ny: int, src: str | None) -> np.ndarray:
                 src,
             )
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError("expected numbers (dB)", name, src) from None
+        arr = as_numeric_array(name, value, "numbers (dB)")
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, name, src) from None
     if not np.all(np.isfinite(arr)):
         j, i = np.argwhere(~np.isfinite(arr))[0]
         raise ConfigError(

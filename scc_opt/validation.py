@@ -55,6 +55,7 @@ __all__ = [
     "as_pd_matrix",
     "as_choice",
     "as_bool",
+    "as_numeric_array",
     "as_str",
     "as_path",
     "as_name",
@@ -166,6 +167,12 @@ def _numeric_array(field: str, value, expected: str) -> np.ndarray:
             return np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError):  # ragged lists, ints beyond float
         raise bad from None
+
+
+def as_numeric_array(field: str, value, expected: str = "numbers") -> np.ndarray:
+    """``value`` (nested lists or an array) as a float array: bools, strings, ragged or
+    non-numeric entries are refused (not checked: shape, finiteness)."""
+    return _numeric_array(field, value, expected)
 
 
 def as_finite(field: str, value) -> float:

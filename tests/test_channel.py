@@ -186,8 +186,22 @@ BAD_MAPS = {
         "x = [0.0, 1.0]\ny = [0.0, 1.0]\noffset_db = [[0, 1], [0, 1]]\nz = 3\n",
         "unknown key",
     ),
+    "bool-offset": (
+        "x = [0.0, 1.0]\ny = [0.0, 1.0]\noffset_db = [[0, true], [0, 1]]\n",
+        "true/false is not a number",
+    ),
+    "string-offset": ("x = [0.0, 1.0]\ny = [0.0, 1.0]\noffset_db = [[0, '1'], [0, 1]]\n", "dB"),
+    "bool-axis": ("x = [0.0, true]\ny = [0.0, 1.0]\noffset_db = [[0, 1], [0, 1]]\n", "metres"),
 }
-BAD_FIELDS = {"ragged": "offset_db", "non-monotone": "x", "nan": "offset_db", "shape": "offset_db"}
+BAD_FIELDS = {
+    "ragged": "offset_db",
+    "non-monotone": "x",
+    "nan": "offset_db",
+    "shape": "offset_db",
+    "bool-offset": "offset_db",
+    "string-offset": "offset_db",
+    "bool-axis": "x",
+}
 
 
 @pytest.mark.parametrize("case", sorted(BAD_MAPS))
