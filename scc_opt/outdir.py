@@ -22,6 +22,12 @@ wrote there with its SHA-256. The rules for ``--out DIR``:
   link), an existing non-folder, an output name that is a folder, the current
   folder or one of its parents.
 
+``scc-opt report`` rewrites some files of a results folder in place
+(:func:`rewrite_outputs`): only in a folder whose marker lists every file with
+an output name unchanged (so a ``report.md`` edited by hand, or saved runs
+changed since, are refused); each file replaces its namesake atomically and the
+marker then lists the new digests.
+
 A single output file (``scc-opt bench --out FILE``, :func:`check_output_file`,
 :func:`write_output_file`) follows the same rule: it is written only where no
 file is, or over a JSON file the tool wrote (it carries ``"written_by":
@@ -53,8 +59,10 @@ __all__ = [
     "SAVED_RUNS",
     "OutputDir",
     "check_output_file",
+    "check_rewritable",
     "inspect_output_dir",
     "install_outputs",
+    "rewrite_outputs",
     "write_output_file",
 ]
 
@@ -387,6 +395,43 @@ def _update(tmp: Path, out: Path, target: OutputDir, new: dict[str, str], info: 
             _remove(out / name)
     os.replace(tmp / MARKER, out / MARKER)
     os.rmdir(tmp)
+
+
+def check_rewritable(out_dir: str | os.PathLike) -> Path:
+    """The folder, if :func:`rewrite_outputs` may write there; else :class:`ConfigError`."""
+    out = as_path(None, out_dir)
+    try:
+        target = inspect_output_dir(out, force=False)
+    except ConfigError as exc:
+        raise ConfigError(exc.reason, source=str(out)) from None
+    if not target.exists or _read_marker(out) is None:
+        raise ConfigError(f"not a results folder of this tool (no valid {MARKER})", source=str(out))
+    return out
+
+
+def rewrite_outputs(out_dir: str | os.PathLike, write: Callable[[Path], list[str]]) -> Path:
+    """Rewrite some of the tool's files in one of its results folders (module doc).
+
+    ``write(tmp_folder) -> names`` writes them (output names, not the saved runs) into a
+    temporary sibling folder. Raises :class:`ConfigError` (no field: the folder is the
+    source) when the folder is not a results folder of the tool or holds a file with an
+    output name that its marker does not list unchanged; nothing is written then.
+    """
+    out = check_rewritable(out_dir)
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.rewrite-", dir=out.parent) as tmp:
+        names = write(Path(tmp))
+        new = {}
+        for n in names:
+            if n not in OUTPUT_NAMES or n == SAVED_RUNS:
+                raise ValueError(f"not a rewritable output name: {n!r}")
+            new[n] = _sha256(Path(tmp, n))
+        doc = json.loads((out / MARKER).read_text(encoding="utf-8"))
+        doc["files"] = dict(sorted({**doc["files"], **{n: [h] for n, h in new.items()}}.items()))
+        Path(tmp, MARKER).write_text(json.dumps(doc, indent=2) + "\n")
+        for n in names:
+            os.replace(Path(tmp, n), out / n)
+        os.replace(Path(tmp, MARKER), out / MARKER)
+    return out
 
 
 def _own_json(path: Path) -> bool:

@@ -8,7 +8,9 @@ end)::
     .<name>.work/runs/r0001-s000002.json  one finished run (row 1, seed 2)
 
 Each file is written to a temporary name, flushed to disk and renamed, so a file is either
-complete or absent after a crash or a power loss. A finished experiment copies the same
+complete or absent after a crash or a power loss. Each also carries the SHA-256 of its
+result (:func:`result_digest`): a file edited or damaged since is not reused (that run is
+computed again), whatever it holds. A finished experiment copies the same
 ``run.json`` and ``runs/`` into the ``saved-runs/`` folder of its results folder
 (``scc-opt report`` rebuilds the report from them) and removes the work folder.
 
@@ -40,16 +42,24 @@ __all__ = [
     "decode_result",
     "encode_result",
     "experiment_hash",
+    "result_digest",
     "work_path",
 ]
 
 #: Name of the manifest in a work folder and in a results folder.
 MANIFEST = "run.json"
 RUNS = "runs"
-FORMAT = 1
+FORMAT = 2  # 2: each run file carries the digest of its result
 _RUN_FILE = re.compile(r"^r(\d+)-s(\d+)\.json$")
 _TMP_FILE = re.compile(r"^\.r\d+-s\d+\.json\.tmp-\d+$")
 _ARRAYS = ("plan_times", "solve_times")
+
+
+def result_digest(payload: dict) -> str:
+    """SHA-256 of an encoded result (:func:`encode_result`) in a canonical JSON text (sorted
+    keys; floats by ``repr``, which reads back to the same float, so the text is stable
+    through a save and a load)."""
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
 def work_path(out: str | Path) -> Path:
@@ -251,6 +261,8 @@ class RunStore:
                 doc = json.loads(f.read_text())
                 if doc.get("experiment_hash") != experiment:
                     continue
+                if doc.get("digest") != result_digest(doc["result"]):
+                    continue  # edited or damaged since it was saved
                 result = decode_result(doc["result"])
             except (OSError, ValueError, KeyError, TypeError, AttributeError):
                 continue
@@ -279,7 +291,13 @@ class RunStore:
 
     def save(self, result: dict, experiment: str) -> None:
         """Save one finished run (atomically)."""
-        doc = {"format": FORMAT, "experiment_hash": experiment, "result": encode_result(result)}
+        payload = encode_result(result)
+        doc = {
+            "format": FORMAT,
+            "experiment_hash": experiment,
+            "digest": result_digest(payload),
+            "result": payload,
+        }
         _write_atomic(self._file(result["row"], result["seed"]), json.dumps(doc) + "\n")
 
     def copy_to(self, dest: Path, tasks: list[tuple[int, int]]) -> None:

@@ -20,14 +20,12 @@ saved runs, without computing anything.
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from .errors import ConfigError
 from .executors import DaskExecutor, get_executor
-from .outdir import SAVED_RUNS
+from .outdir import SAVED_RUNS, check_rewritable, rewrite_outputs
 from .progress import Progress
 from .runstore import RunStore, code_hash, experiment_hash, work_path
 
@@ -248,6 +246,7 @@ def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
             " written by an older scc-opt have none: run the experiment again)",
             source=str(out),
         )
+    check_rewritable(out)  # before any work: a hand-edited report.md, changed saved runs
     cwd = Path(doc.get("cwd") or ".")
     with contextlib.chdir(cwd) if cwd.is_dir() else contextlib.nullcontext():
         exp = load_experiment(doc["experiment"], seeds=doc.get("seeds"), steps=doc.get("steps"))
@@ -268,9 +267,11 @@ def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
         )
     results = [saved[t] for t in tasks]
     summary = summarize(exp, results)
-    with tempfile.TemporaryDirectory(prefix=f".{out.name}.report-", dir=out.parent) as tmp:
-        names = _figures(Path(tmp), exp, summary, results) if figures else []
-        Path(tmp, "report.md").write_text(render_report(exp, summary, names))
-        for name in [*names, "report.md"]:
-            os.replace(Path(tmp, name), out / name)
+
+    def write(tmp: Path) -> list[str]:
+        names = _figures(tmp, exp, summary, results) if figures else []
+        (tmp / "report.md").write_text(render_report(exp, summary, names))
+        return [*names, "report.md"]
+
+    rewrite_outputs(out, write)
     return out

@@ -187,7 +187,57 @@ def test_report_rebuilds_from_saved_runs_without_running(tmp_path, monkeypatch, 
     for f in ("trajectory.png", "subcarriers.png", "cumulative_costs.png", "alpha_tradeoff.png"):
         assert (out / f).stat().st_size > 0 and f"![{f}]({f})" in (out / "report.md").read_text()
     assert (out / "notes.txt").read_text() == "keep"
-    assert not list(tmp_path.glob(".out.report-*"))
+    assert not list(tmp_path.glob(".out.re*"))  # no temporary folder left
+
+
+@pytest.mark.parametrize("value", [12345.0, float("nan"), "abc", None])
+def test_a_saved_run_edited_since_is_not_reused(tmp_path, value):
+    from scc_opt.runstore import RunStore
+
+    out = tmp_path / "out"
+    assert run_cli("run", "smoke", "--out", out, "--no-figures") == 0
+    store = RunStore(out / "saved-runs")
+    exp_hash = store.manifest()["experiment_hash"]
+    saved = store.load(exp_hash)
+    files = store.run_files()
+    assert len(saved) == len(files) >= 2
+    doc = json.loads(files[0].read_text())
+    doc["result"]["control_cost"] = value
+    files[0].write_text(json.dumps(doc))
+    again = store.load(exp_hash)
+    assert len(again) == len(saved) - 1  # that run would be computed again
+    doc = json.loads(files[1].read_text())
+    doc["result"]["trace"] = {**doc["result"].get("trace", {}), "k": [999]}
+    files[1].write_text(json.dumps(doc))
+    assert len(store.load(exp_hash)) == len(saved) - 2
+
+
+def _snapshot(folder):
+    return {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_report_never_overwrites_an_edited_report_or_reads_changed_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert run_cli("run", "smoke", "--out", out, "--no-figures") == 0
+    with open(out / "report.md", "a") as fh:
+        fh.write("MY NOTES\n")
+    before = _snapshot(out)
+    capsys.readouterr()
+    assert run_cli("report", out, "--no-figures") == 2
+    err = capsys.readouterr().err
+    assert "report.md is changed since the tool's marker" in err, err
+    assert _snapshot(out) == before  # the notes are kept, nothing rewritten
+    (out / "report.md").write_text(before[out / "report.md"].decode().replace("MY NOTES\n", ""))
+    assert run_cli("report", out, "--no-figures") == 0  # unchanged again: rewritten
+    run_file = next((out / "saved-runs" / "runs").glob("r*.json"))
+    doc = json.loads(run_file.read_text())
+    doc["result"]["control_cost"] = 12345.0
+    run_file.write_text(json.dumps(doc))
+    before = _snapshot(out)
+    capsys.readouterr()
+    assert run_cli("report", out, "--no-figures") == 2
+    assert "is not the tool's unchanged saved runs" in capsys.readouterr().err
+    assert _snapshot(out) == before
 
 
 def test_report_refuses_bad_folders(tmp_path, capsys):
