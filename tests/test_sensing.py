@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
 
-from scc_opt import ConfigError, Scenario, load_scenario
+from scc_opt import ConfigError, Scenario, load_planner, load_scenario
 from scc_opt.planning.sensing import CoupledSensing, SensingResult
 
 ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)
@@ -289,6 +289,9 @@ def test_argument_errors():
         CoupledSensing(sc, 2, relaxation="gurobi")
     with pytest.warns(DeprecationWarning, match="bound"):  # the old name still works
         assert CoupledSensing(sc, 2, bound="clarabel").relaxation == "clarabel"
+    # a planner file giving both names, differently: refused, not one silently dropped
+    with pytest.raises(ConfigError, match=r"field 'bound': give 'relaxation' only"):
+        load_planner("coupled-n10", sc, bound="riccati", relaxation="clarabel")
     cs = CoupledSensing(sc, 2)
     with pytest.raises(ConfigError, match="W"):
         cs.solve(-np.eye(4))

@@ -64,6 +64,13 @@ class SensingOptions:
     def __post_init__(self):
         s = object.__setattr__
         if self.bound is not None:
+            default = type(self).__dataclass_fields__["relaxation"].default
+            if self.relaxation not in (default, self.bound):  # both given, and they differ
+                raise ConfigError(
+                    f"give 'relaxation' only ('bound' is its deprecated name; got bound ="
+                    f" {self.bound!r} and relaxation = {self.relaxation!r})",
+                    field="bound",
+                )
             warnings.warn(
                 "planner option 'bound' is deprecated; use 'relaxation'",
                 FutureWarning,
