@@ -409,6 +409,10 @@ class Trajectory:
         return out
 
 
+#: Steps of the closed loop's covariance recursion checked when a scenario is built.
+KALMAN_CHECK_STEPS = 10
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     """Everything that defines one closed-loop problem.
@@ -512,28 +516,35 @@ class Scenario:
                 f" {fmt_limit(hi)}; check x0, Q_goal and the trajectory)",
                 field="x0",
             )
-        W_pred = dyn.A @ self.W0 @ dyn.A.T + dyn.Q
-        C = dyn.C
+        # the closed loop's own covariance recursion (the update it runs, in floating
+        # point) from W0, at both ends of k: each posterior must stay finite and have a
+        # Cholesky factor, as every belief must (a huge W0 loses definiteness within a few
+        # steps to cancellation, long after the first step looks fine)
+        from .inference import measurement_update, predict, selected_rows
+
+        A, C, Q = np.array(dyn.A), np.array(dyn.C), np.array(dyn.Q)
+        rows, zeros_u, zeros_y = selected_rows(C), np.zeros(NU), np.zeros(C.shape[0])
         for k in (1, sens.K):
-            R = np.diag([var_far / k**2, st2])
-            ok = np.all(np.isfinite(W_pred))
-            if ok:
+            r_var = (var_far / k**2, st2)
+            m, W = np.zeros(NX), np.array(self.W0)
+            for step in range(1, KALMAN_CHECK_STEPS + 1):
                 try:
-                    S = C @ W_pred @ C.T + R
-                    gain = np.linalg.solve(S, C @ W_pred).T
-                    IKC = np.eye(NX) - gain @ C
-                    W = IKC @ W_pred @ IKC.T + gain @ R @ gain.T
-                    np.linalg.cholesky(0.5 * (W + W.T))
-                    ok = np.all(np.isfinite(W)) and np.abs(W).max() <= hi
-                except np.linalg.LinAlgError:
+                    with np.errstate(all="ignore"):
+                        m_pred, W_pred = predict(m, W, A, np.array(dyn.B), zeros_u, Q)
+                        m, W, _ = measurement_update(m_pred, W_pred, C, rows, r_var, zeros_y)
+                    ok = bool(np.all(np.isfinite(W))) and np.abs(W).max() <= hi
+                    if ok:
+                        np.linalg.cholesky(W)
+                except (np.linalg.LinAlgError, ValueError):
                     ok = False
-            if not ok:
-                raise ConfigError(
-                    f"a Kalman step from the initial belief N(x0, W0) with k = {k} is not"
-                    " finite and positive definite: the model is numerically unusable (check"
-                    " Q, W0, dt and the sensing parameters)",
-                    field="W0",
-                )
+                if not ok:
+                    raise ConfigError(
+                        f"the Kalman covariance from the initial belief N(x0, W0) with k = {k}"
+                        f" is not finite and positive definite at step {step} (floating-point"
+                        " cancellation): the model is numerically unusable (check W0, Q, dt"
+                        " and the sensing parameters)",
+                        field="W0",
+                    )
 
     def _gain_range(self) -> tuple[float, float]:
         """Bounds on ``gamma(x) / gamma_0`` over all positions (the clamps of the channel)."""

@@ -204,9 +204,11 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         t0 = time.perf_counter()
         try:
             plan = planner.plan(belief, t)
-        except Exception:  # an earlier step's overflowed control cost is the first failure
+        except Exception as exc:  # an earlier step's overflowed control cost is the first failure
             if t and not np.all(np.isfinite(control_costs(t))):
                 raise stop(t, "") from None
+            if type(exc) is ConfigError:  # a planner refusing its input: name the step
+                raise stop(t, f"the planner refused the belief ({exc})") from None
             raise
         t_plan[t] = time.perf_counter() - t0
         u, k = plan.u, plan.k_next

@@ -285,11 +285,16 @@ def test_fleet_construction_and_renaming_are_validated():
         _fleet([{}], description=5)
 
 
-def test_a_failing_control_planner_names_the_uav_and_the_run():
-    # UAV b starts from a covariance the control QP cannot plan with (design.md, "Fleet")
-    fl = _fleet([{"name": "a"}, {"name": "b", "W0": [1e45] * 4}])
-    planner = so.load_planner("fleet-equal", fl)
-    with pytest.raises(ConfigError, match=r"planner 'fleet-equal', seed 3\): UAV 'b': planner"):
+def test_a_failing_control_planner_names_the_uav_and_the_run(tmp_path, monkeypatch):
+    from .plugin_pkg import write_package, write_planner
+
+    # every UAV's control planner is a plugin whose plan() raises at step 2
+    monkeypatch.syspath_prepend(str(write_package(tmp_path / "site", "user_pkg_fleet")))
+    ctl = write_planner(tmp_path / "ctl.toml", "user_pkg_fleet:Echo", misbehave="raises")
+    fl = _fleet([{"name": "a"}, {"name": "b"}])
+    planner = so.load_planner("fleet-equal", fl, control=str(ctl))
+    pattern = r"step 2 \(planner 'fleet-equal', seed 3\): UAV 'a': plugin planner .* plan boom"
+    with pytest.raises(ConfigError, match=pattern):
         simulate_fleet(fl, planner, seed=3, steps=5)
 
 

@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 
 from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario, simulate
 from scc_opt.bench import shipped_planner_names
-from scc_opt.errors import PlanningError
+from scc_opt.errors import PlanningError, SimulationError
+from scc_opt.inference import measurement_update, predict, selected_rows
 
 from .conftest import random_belief
 from .test_qp import BACKENDS, dense_qp, dense_solution
@@ -91,10 +92,42 @@ def test_extreme_mean_gives_finite_plan_or_planning_error(name):
 
 @pytest.mark.parametrize("name", ["aif-one-step", "fixed-k", "random-sensing"])
 def test_closed_form_on_a_covariance_it_cannot_invert_is_a_planning_error(name):
-    # from W0 = 1e49 I the first posterior makes S_u singular in floating point
-    sc = Scenario.paper().replace(W0=[1e49] * 4)
+    # the posterior one Kalman step from W0 = 1e49 I (an eigenvalue of -1e32 by cancellation;
+    # such a W0 is refused when a scenario is built) makes S_u singular in floating point
+    sc = Scenario.paper()
+    d = sc.dynamics
+    m_pred, W_pred = predict(sc.x0, 1e49 * np.eye(4), d.A, d.B, np.zeros(2), d.Q)
+    C = np.array(d.C)
+    m, W, _ = measurement_update(
+        m_pred, W_pred, C, selected_rows(C), np.diag(sc.sensing.R(32)), m_pred[:2]
+    )
+    assert np.linalg.eigvalsh(W).min() < 0
     with pytest.raises(PlanningError, match=rf"planner '{name}' at step 1: .*\(numerical_error\)"):
-        simulate(sc, load_planner(name, sc), seed=0, steps=5)
+        load_planner(name, sc).plan(Belief.trusted(m, W), 1)
+
+
+@pytest.mark.parametrize("scale", [1e20, 1e30, 1e49])
+def test_a_w0_whose_kalman_recursion_loses_definiteness_is_refused(scale):
+    with pytest.raises(ConfigError, match=r"field 'W0': the Kalman covariance .* at step \d+"):
+        Scenario.paper().replace(W0=[scale] * 4)
+    sc = Scenario.paper().replace(W0=[1e14] * 4)  # large, but every posterior keeps a factor
+    run = simulate(sc, load_planner("ce-n10", sc), seed=0, steps=20)
+    for t in range(run.covs.shape[0]):
+        np.linalg.cholesky(run.covs[t])
+
+
+def test_a_planner_refusing_its_belief_is_reported_with_the_step():
+    class Refuses(load_planner("aif-one-step", Scenario.paper()).__class__):
+        def plan(self, belief, step):
+            if step == 3:
+                raise ConfigError("expected a positive-definite covariance", field="W")
+            return super().plan(belief, step)
+
+    sc = Scenario.paper()
+    with pytest.raises(
+        SimulationError, match=r"step 3 \(planner 'x', seed 4\): the planner refused"
+    ):
+        simulate(sc, Refuses(sc, name="x"), seed=4, steps=6)
 
 
 def test_checked_refuses_non_finite_and_out_of_range_plans():
