@@ -177,20 +177,17 @@ def _guarded(cls: type[Planner], label: str) -> type[Planner]:
     def plan(self, belief, step):
         try:
             out = cls.plan(self, belief, step)
-        except PlanningError as exc:
+            if not isinstance(out, Plan):
+                raise PlanningError(
+                    f"at step {step}: plan() returned {type(out).__name__}, expected a Plan"
+                )
+            return self.checked(out, step)
+        except PlanningError as exc:  # the plugin's own, or the checks above
             raise PlanningError(f"{label}: {exc.reason}") from None
         except (Exception, SystemExit) as exc:  # not KeyboardInterrupt: Ctrl-C stops the run
             raise PlanningError(
                 f"{label} at step {step}: plan() failed ({_one_line(exc)})"
             ) from None
-        if not isinstance(out, Plan):
-            raise PlanningError(
-                f"{label} at step {step}: plan() returned {type(out).__name__}, expected a Plan"
-            )
-        try:
-            return self.checked(out, step)
-        except PlanningError as exc:
-            raise PlanningError(f"{label}: {exc.reason}") from None
 
     def reset(self, rng=None):
         try:
