@@ -176,7 +176,6 @@ class Fleet:
         ``uavs`` (keep the first ``uavs`` UAVs) replaced. An explicit ``slot_budget``
         stays; a default one follows ``K``."""
         name = overrides.pop("name", self.name)  # the fleet's (and its shared scenario's)
-        name = as_name("name", name)
         scen = {k: v for k, v in overrides.items() if k in SCENARIO_OVERRIDES}
         if name != self.name:
             scen["name"] = name
