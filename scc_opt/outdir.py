@@ -442,8 +442,7 @@ def _own_json(path: Path) -> bool:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    key, val = next(iter(BENCH_MARK.items()))
-    return isinstance(doc, dict) and doc.get(key) == val
+    return isinstance(doc, dict) and BENCH_MARK.items() <= doc.items()
 
 
 def check_output_file(path: str | os.PathLike, field: str = _FIELD) -> Path:
