@@ -522,7 +522,7 @@ class Scenario:
         # steps to cancellation, long after the first step looks fine)
         from .inference import measurement_update, predict, selected_rows
 
-        A, C, Q = np.array(dyn.A), np.array(dyn.C), np.array(dyn.Q)
+        A, B, C, Q = np.array(dyn.A), np.array(dyn.B), np.array(dyn.C), np.array(dyn.Q)
         rows, zeros_u, zeros_y = selected_rows(C), np.zeros(NU), np.zeros(C.shape[0])
         for k in (1, sens.K):
             r_var = (var_far / k**2, st2)
@@ -530,7 +530,7 @@ class Scenario:
             for step in range(1, KALMAN_CHECK_STEPS + 1):
                 try:
                     with np.errstate(all="ignore"):
-                        m_pred, W_pred = predict(m, W, A, np.array(dyn.B), zeros_u, Q)
+                        m_pred, W_pred = predict(m, W, A, B, zeros_u, Q)
                         m, W, _ = measurement_update(m_pred, W_pred, C, rows, r_var, zeros_y)
                     ok = bool(np.all(np.isfinite(W))) and np.abs(W).max() <= hi
                     if ok:
