@@ -2,7 +2,7 @@
 
 They stay the source of truth at the top of the checkout; a (non-editable) build copies every
 file in them into the package as ``scc_opt/_data/<folder>/``, where
-:mod:`scc_opt.resources` finds them through :mod:`importlib.resources`. ``MANIFEST.in`` puts
+:mod:`scc_opt.core.resources` finds them through :mod:`importlib.resources`. ``MANIFEST.in`` puts
 the same folders into the sdist, so a wheel built from the sdist has them too. An editable
 install reads the checkout's folders directly. All other metadata is in ``pyproject.toml``.
 """

@@ -1,8 +1,10 @@
 """scc_opt: joint control and sensing planning for closed-loop SCC UAV systems.
 
-Data flow: :mod:`~scc_opt.model` -> :mod:`~scc_opt.inference` ->
-:mod:`~scc_opt.planning` -> :mod:`~scc_opt.simulation` ->
-:mod:`~scc_opt.experiments` -> :mod:`~scc_opt.cli`.
+The folders follow the data flow: :mod:`~scc_opt.model` -> :mod:`~scc_opt.inference` ->
+:mod:`~scc_opt.planning` -> :mod:`~scc_opt.simulation` -> :mod:`~scc_opt.runner` ->
+:mod:`~scc_opt.output` -> :mod:`~scc_opt.cli`, all over :mod:`~scc_opt.core` (errors,
+validation, files). Each layer imports only the layers below it (``pyproject.toml``'s
+import-linter contract).
 
 The public names below are imported lazily, on first use (PEP 562), so that
 ``import scc_opt.cli`` (the ``scc-opt`` command) starts without importing
@@ -18,13 +20,13 @@ __version__ = "0.1.0"
 
 # public name -> submodule that defines it
 _EXPORTS = {
-    "ChannelMap": "channel",
-    "load_channel_map": "channel",
-    "ConfigError": "errors",
-    "Experiment": "experiments",
-    "load_experiment": "experiments",
-    "run_experiment": "experiments",
-    "summarize": "experiments",
+    "ChannelMap": "model",
+    "load_channel_map": "model",
+    "ConfigError": "core.errors",
+    "Experiment": "runner.experiment",
+    "load_experiment": "runner.experiment",
+    "run_experiment": "runner.executors",
+    "summarize": "runner.summary",
     "Belief": "inference",
     "free_energy": "inference",
     "gaussian_vfe": "inference",
@@ -57,10 +59,10 @@ _EXPORTS = {
     "SensingResult": "planning.sensing",
     "Run": "simulation",
     "simulate": "simulation",
-    "Fleet": "fleet",
-    "load_fleet": "fleet",
-    "FleetRun": "fleet_simulation",
-    "simulate_fleet": "fleet_simulation",
+    "Fleet": "model",
+    "load_fleet": "model",
+    "FleetRun": "simulation",
+    "simulate_fleet": "simulation",
 }
 
 __all__ = [
@@ -125,13 +127,11 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
-    from .channel import ChannelMap, load_channel_map
-    from .errors import ConfigError
-    from .experiments import Experiment, load_experiment, run_experiment, summarize
-    from .fleet import Fleet, load_fleet
-    from .fleet_simulation import FleetRun, simulate_fleet
+    from .core.errors import ConfigError
     from .inference import Belief, free_energy, gaussian_vfe, predict, update
     from .model import Dynamics, GoalPrior, Scenario, SensingModel, Trajectory, load_scenario
+    from .model.channel import ChannelMap, load_channel_map
+    from .model.fleet import Fleet, load_fleet
     from .planning import (
         Plan,
         Planner,
@@ -146,4 +146,8 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the eager imports
     from .planning.joint import JointOptions, JointPlanner
     from .planning.onehot import OneHotOptions, OneHotPlanner
     from .planning.sensing import CoupledSensing, SensingOptions, SensingResult
-    from .simulation import Run, simulate
+    from .runner.executors import run_experiment
+    from .runner.experiment import Experiment, load_experiment
+    from .runner.summary import summarize
+    from .simulation.fleet import FleetRun, simulate_fleet
+    from .simulation.single import Run, simulate

@@ -32,9 +32,8 @@ import argparse
 import signal
 import sys
 import time
-from pathlib import Path
 
-from .errors import ConfigError
+from .core.errors import ConfigError
 
 __all__ = ["main", "build_parser"]
 
@@ -50,11 +49,15 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message} (see '{self.prog} --help')")
 
 
+# Each command imports the layers it needs inside its own body, deliberately: the CLI starts
+# (--help, a usage error, Ctrl-C handling) without importing numpy, scipy or cvxpy.
 def _cmd_run(args) -> int:
-    from .experiments import load_experiment, summarize
-    from .report import check_output_dir, write_outputs
-    from .session import RunSession  # executors, saved runs, --resume, progress
-    from .validation import MAX_SEEDS, MAX_STEPS, MAX_WORKERS, as_int, as_path
+    from .core.files import RESULTS_DIR, check_output_dir
+    from .core.validation import MAX_SEEDS, MAX_STEPS, MAX_WORKERS, as_int, as_path
+    from .output.report import write_outputs
+    from .runner.experiment import load_experiment
+    from .runner.session import RunSession  # executors, saved runs, --resume, progress
+    from .runner.summary import summarize
 
     for opt, value, limit in (
         ("--seeds", args.seeds, MAX_SEEDS),
@@ -63,11 +66,12 @@ def _cmd_run(args) -> int:
         if value is not None:
             as_int(opt, value, minimum=1, maximum=limit)
     workers = as_int("--workers", args.workers, minimum=1, maximum=MAX_WORKERS)
-    if args.out is not None:
-        as_path("--out", args.out)
-        check_output_dir(args.out, force=args.force)  # before the (slow) loading
+    out = None
+    if args.out is not None:  # checked before the (slow) loading
+        out = check_output_dir(as_path("--out", args.out), force=args.force)
     exp = load_experiment(args.experiment, seeds=args.seeds, steps=args.steps)
-    out = check_output_dir(args.out if args.out else Path("results") / exp.name, force=args.force)
+    if out is None:
+        out = check_output_dir(RESULTS_DIR / exp.name, force=args.force)
     session = RunSession.open(
         exp,
         out,
@@ -114,7 +118,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .session import rebuild_report
+    from .output.report import rebuild_report
 
     out = rebuild_report(args.results_dir, figures=not args.no_figures)
     print(f"scc-opt: rebuilt {out}/report.md from the saved runs", file=sys.stderr)
@@ -137,18 +141,49 @@ def _print_table(summary: dict) -> None:
         )
 
 
-def _cmd_list(args) -> int:
-    from .resources import print_list
+def _print_list(stream=None) -> None:
+    """Print the planners and experiments that names resolve to, and where from."""
+    from .core.resources import KINDS, list_configs, search_dirs
+    from .core.tomlio import read_toml
+    from .model import SCENARIO_NAMES, shipped_scenario_names
+    from .planning import planner_types
+    from .planning.registry import entry_point_types
 
-    print_list()
+    out = stream if stream is not None else sys.stdout
+    for kind in KINDS:
+        dirs = ", ".join(
+            f"{origin} = {folder}" for folder, origin in search_dirs(kind) if folder.is_dir()
+        )
+        print(f"{kind}: ({dirs or 'none found'})", file=out)
+        for e in list_configs(kind):
+            try:
+                data = read_toml(e.path)
+                desc = data.get("description", "")
+                tag = f"[{data['type']}] " if kind == "planners" and "type" in data else ""
+            except ConfigError as exc:
+                tag, desc = "", f"(invalid: {exc})"
+            where = e.origin + (" (shadows installed)" if e.shadows else "")
+            print(f"  {e.name:<28} {where:<14} {tag}{desc}", file=out)
+    names = [*SCENARIO_NAMES, *shipped_scenario_names()]
+    print(f"scenarios (built in, then experiments/scenarios): {', '.join(names)}", file=out)
+    print(f"planner types: {', '.join(planner_types())}", file=out)
+    plugins = entry_point_types()
+    if plugins:
+        listed = ", ".join(f"{name} ({value})" for name, value in plugins)
+        print(f"plugin planner types (entry points 'scc_opt.planners'): {listed}", file=out)
+
+
+def _cmd_list(args) -> int:
+
+    _print_list()
     return 0
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_bench, run_compare
+    from .bench.planners import run_bench, run_compare
 
     if args.fleet is not None:
-        from .fleet_bench import run_fleet_bench
+        from .bench.fleet import run_fleet_bench
 
         return run_fleet_bench(
             args.fleet,

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from scc_opt import cli
-from scc_opt.channel import RHO_CLAMP, ChannelMap, load_channel_map
-from scc_opt.errors import ConfigError
+from scc_opt.core.errors import ConfigError
 from scc_opt.model import load_scenario
-from scc_opt.planning.config import load_planner
+from scc_opt.model.channel import RHO_CLAMP, ChannelMap, load_channel_map
 from scc_opt.planning.sensing.program import CoupledSensing
-from scc_opt.simulation import noise_streams, simulate
+from scc_opt.planning.specs import load_planner
+from scc_opt.simulation.single import noise_streams, simulate
 
 from .conftest import random_spd
 
@@ -343,7 +343,7 @@ def test_coupled_program_with_a_vector_a_tau_equals_brute_force(N, alpha):
     K = 8
     sc = load_scenario("paper", K=K, alpha=alpha)
     rng = np.random.default_rng(int(alpha * 1e4) + N)
-    prog = CoupledSensing(sc, N, integer="exact", tol=1e-10)
+    prog = CoupledSensing(sc, N, integer="exact", sensing_tol=1e-10)
     a0 = sc.sensing.info_coeff()
     for _ in range(3):
         W = random_spd(rng, 4, scale=rng.uniform(0.01, 3.0))

@@ -204,7 +204,7 @@ def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
 
 
 def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch, capsys):
-    import scc_opt.report as report
+    import scc_opt.output.report as report
 
     def boom(*a, **k):
         raise KeyboardInterrupt
@@ -318,7 +318,7 @@ def test_fleet_bench_checks_every_planner_before_timing(tmp_path, capsys):
     args = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "efe-n10")
     assert run_cli("bench", *args, "--steps", 3, "--out", tmp_path / "b.json") == 2
     cap = capsys.readouterr()
-    assert "field 'planner'" in cap.err and "plans one UAV" in cap.err
+    assert "field 'planner'" in cap.err and "plans for one UAV" in cap.err
     assert cap.out == ""  # refused before the table starts
     assert not (tmp_path / "b.json").exists()
 

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 import scc_opt as so
-from scc_opt.errors import ConfigError
-from scc_opt.fleet import Fleet, fleet_from_dict, load_fleet
-from scc_opt.fleet_simulation import fleet_noise_streams, simulate_fleet
+from scc_opt.core.errors import ConfigError
+from scc_opt.model.fleet import Fleet, fleet_from_dict, load_fleet
 from scc_opt.planning.fleet.allocation import equal_split, paper_split
 from scc_opt.planning.fleet.program import FleetSensing
 from scc_opt.planning.riccati import finite_horizon_weights
-from scc_opt.simulation import noise_streams
+from scc_opt.simulation.fleet import fleet_noise_streams, simulate_fleet
+from scc_opt.simulation.single import noise_streams
 
 from .conftest import random_spd
 
@@ -76,7 +76,7 @@ def test_a_fleet_file_names_its_channel_map_relative_to_itself(tmp_path, monkeyp
     monkeypatch.chdir(elsewhere)  # not the fleet file's folder
     fl = load_fleet(tmp_path / "fleets" / "fl.toml")
     assert fl.uavs[1].sensing.channel == "map" and fl.uavs[0].sensing.channel == "constant"
-    direct = so.channel.load_channel_map(tmp_path / "maps" / "ckm.toml")
+    direct = so.load_channel_map(tmp_path / "maps" / "ckm.toml")
     np.testing.assert_array_equal(fl.uavs[1].sensing.channel_map.offset_db, direct.offset_db)
     # a map that is not there: the message names the UAV entry and the resolved path
     (tmp_path / "fleets" / "fl.toml").write_text(body.replace("../maps/", "../nomaps/"))
@@ -255,7 +255,7 @@ def test_every_applied_allocation_respects_the_slot_budget(planner, top):
 
 
 def test_a_fleet_planner_needs_a_fleet():
-    with pytest.raises(ConfigError, match="a fleet planner plans for a fleet"):
+    with pytest.raises(ConfigError, match="plans for a fleet: it needs a fleet experiment"):
         so.load_planner("fleet-equal", so.Scenario.paper())
     with pytest.raises(ConfigError, match="field 'control'"):
         so.load_planner("fleet-equal", load_fleet("fleet-4"), control="fleet-paper")
@@ -264,7 +264,7 @@ def test_a_fleet_planner_needs_a_fleet():
 
 def test_a_fleet_needs_a_fleet_planner_and_names_are_paths():
     fl = load_fleet("fleet-4")
-    with pytest.raises(ConfigError, match=r"efe-n10.toml: field 'planner': .* plans one UAV"):
+    with pytest.raises(ConfigError, match=r"efe-n10.toml: field 'planner': .* plans for one UAV"):
         so.load_planner("efe-n10", fl)
     with pytest.raises(ConfigError, match=r"field 'planner': expected a path, got 5"):
         so.load_planner(5, fl)

@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from scc_opt.fleet import load_fleet
+from scc_opt.model.fleet import load_fleet
 from scc_opt.planning.fleet.program import FleetSensing
 
 from .conftest import random_spd

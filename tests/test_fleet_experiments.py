@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from scc_opt import cli, load_experiment, run_experiment
-from scc_opt.fleet import load_fleet
-from scc_opt.fleet_simulation import simulate_fleet
-from scc_opt.planning.config import load_planner
+from scc_opt.model.fleet import load_fleet
+from scc_opt.planning.specs import load_planner
+from scc_opt.simulation.fleet import simulate_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 

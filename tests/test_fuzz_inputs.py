@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scc_opt import cli
-from scc_opt.outdir import MARKER, OUTPUT_NAMES, SAVED_RUNS
+from scc_opt.core.files import MARKER, OUTPUT_NAMES, SAVED_RUNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = 10 if os.environ.get("HYPOTHESIS_PROFILE") == "dev" else 1

@@ -8,10 +8,10 @@ import pytest
 from scipy.optimize import minimize
 
 from scc_opt import Belief, load_planner, load_scenario
-from scc_opt.errors import ConfigError
+from scc_opt.core.errors import ConfigError
 from scc_opt.planning.efe import EFEOptions, EFEPlanner
 from scc_opt.planning.joint import JointOptions, JointPlanner
-from scc_opt.simulation import simulate
+from scc_opt.simulation.single import simulate
 
 from .conftest import random_belief
 

@@ -151,7 +151,7 @@ def test_numerical_overflow_is_an_input_error_when_built(kwargs, field):
 
 
 def test_scenario_limits_are_inclusive():
-    from scc_opt.validation import MAX_K, MAX_STEPS
+    from scc_opt.core.validation import MAX_K, MAX_STEPS
 
     sc = load_scenario("paper", K=MAX_K, steps=MAX_STEPS, alpha=1e-12)
     assert sc.sensing.K == MAX_K and sc.steps == MAX_STEPS

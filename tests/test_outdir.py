@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from scc_opt import cli
-from scc_opt.outdir import MARKER, inspect_output_dir, install_outputs
+from scc_opt.core.files import MARKER, inspect_output_dir, install_outputs
 
 
 def run(*args):
@@ -181,7 +181,7 @@ def test_cli_out_rules(tmp_path, monkeypatch, capsys):
 
 
 def test_a_failing_write_creates_no_parent(tmp_path, monkeypatch, capsys):
-    import scc_opt.report as report
+    import scc_opt.output.report as report
 
     def boom(*a, **k):
         raise OSError(28, "No space left on device")

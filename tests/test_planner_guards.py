@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario, simulate
-from scc_opt.bench import shipped_planner_names
-from scc_opt.errors import PlanningError, SimulationError
+from scc_opt.bench.planners import shipped_planner_names
+from scc_opt.core.errors import PlanningError, SimulationError
 from scc_opt.inference import measurement_update, predict, selected_rows
 
 from .conftest import random_belief
@@ -160,6 +160,9 @@ def test_plan_init_follows_the_fields():
             assert p.default is None, f.name  # None -> a fresh dict
         else:
             assert p.default is inspect.Parameter.empty, f.name
+    # only u, k_next, the two sequences and the status may be given by position
+    positional = [p.name for p in params if p.kind is not inspect.Parameter.KEYWORD_ONLY]
+    assert positional == ["u", "k_next", "u_sequence", "k_sequence", "status"]
     a, b = Plan([1, 2], np.int64(7), [[1, 2]], [7], "optimal"), Plan([1, 2], 7, [[1, 2]], [7], "x")
     assert a.u.dtype == float and a.u.shape == (2,) and a.u_sequence.shape == (1, 2)
     assert type(a.k_next) is int and a.k_next == 7 and a.info == {} and a.info is not b.info

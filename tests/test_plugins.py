@@ -161,3 +161,51 @@ def test_readme_plugin_example_runs_through_the_cli(tmp_path, monkeypatch, capsy
     write_planner(tmp_path / "hold.toml", "my_planners:HoldK", k=0)
     assert run_cli("run", _experiment(tmp_path, [pl]), "--out", out) == 2
     assert "k must be an integer in 1..64" in capsys.readouterr().err
+
+
+FLEET_PLUGIN = '''
+"""A user's fleet planner (written by the scc_opt tests): every UAV gets budget // M."""
+
+import numpy as np
+
+from scc_opt.planning.fleet import FleetPlanner
+
+
+class EvenSplit(FleetPlanner):
+    type_name = "even-split"
+
+    def allocate(self, beliefs, plans, step):
+        fl = self.fleet
+        k = min(fl.K, fl.slot_budget // fl.M)
+        return np.full((fl.M, self.horizon), k, dtype=int), {}
+'''
+
+
+def test_a_plugin_adds_a_fleet_planner(tmp_path, monkeypatch, capsys):
+    """A FleetPlanner subclass by module:Class plans a fleet experiment through the CLI (its
+    numbers equal fleet-equal's where the budget splits evenly: 64 over 4 UAVs), and is
+    refused, naming what it plans for, in a single-UAV experiment."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "user_fleet_pkg.py").write_text(FLEET_PLUGIN)
+    monkeypatch.syspath_prepend(str(site))
+    even = tmp_path / "even.toml"
+    even.write_text('type = "user_fleet_pkg:EvenSplit"\nname = "even"\ncontrol = "efe-n5"\n')
+    equal = tmp_path / "equal.toml"
+    equal.write_text('type = "fleet-equal"\nname = "equal"\ncontrol = "efe-n5"\n')
+    fleet = Path(__file__).resolve().parents[1] / "experiments" / "fleets" / "fleet-4.toml"
+    exp = tmp_path / "fleet.toml"
+    exp.write_text(f'fleet = "{fleet}"\nplanners = ["{even}", "{equal}"]\nseeds = 2\nsteps = 6\n')
+    out = tmp_path / "out"
+    assert run_cli("run", exp, "--out", out, "--no-figures", "--quiet") == 0
+    mine, ref = _rows(out)
+    assert (mine["planner"], mine["type"]) == ("even", "user_fleet_pkg:EvenSplit")
+    assert mine["per_uav"]["mean_k"] == [16.0] * 4 == ref["per_uav"]["mean_k"]
+    for m in ("control_cost", "sensing_cost", "total_cost"):
+        assert mine[m] == ref[m]
+    capsys.readouterr()
+    single = _experiment(tmp_path, [even])
+    assert run_cli("run", single, "--out", tmp_path / "out2", "--no-figures") == 2
+    err = capsys.readouterr().err
+    assert "plans for a fleet: it needs a fleet experiment" in err and "Traceback" not in err
+    assert not (tmp_path / "out2").exists()

@@ -3,8 +3,9 @@
 import importlib.resources
 from pathlib import Path
 
-from scc_opt import cli, resources
-from scc_opt.planning.config import find_config
+from scc_opt import cli
+from scc_opt.core import resources
+from scc_opt.planning.specs import find_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

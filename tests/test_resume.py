@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from scc_opt import cli
-from scc_opt.progress import Progress
+from scc_opt.runner.progress import Progress
 
 from .plugin_pkg import write_package, write_planner
 
@@ -80,7 +80,7 @@ def test_resume_after_sigkill_reruns_only_missing_runs(tmp_path, monkeypatch):
 
 def _interrupted_smoke(tmp_path, monkeypatch, n_runs):
     """Run smoke into tmp/out and stop it (KeyboardInterrupt) after ``n_runs`` saved runs."""
-    import scc_opt.runstore as runstore
+    import scc_opt.runner.runstore as runstore
 
     fixed = tmp_path / "fk.toml"
     fixed.write_text('type = "fixed-k"\nk = 8\n')
@@ -108,7 +108,7 @@ def test_ctrl_c_then_resume_gives_the_same_summary(tmp_path, monkeypatch, capsys
     exp = _interrupted_smoke(tmp_path, monkeypatch, 3)
     err = capsys.readouterr().err
     assert "3 of 8 runs are saved" in err and "--resume" in err
-    import scc_opt.executors as executors
+    import scc_opt.runner.executors as executors
 
     calls = []
     real = executors.execute
@@ -141,7 +141,7 @@ def test_resume_refuses_a_changed_experiment(tmp_path, monkeypatch, capsys, chan
     elif change == "planner option":
         (tmp_path / "fk.toml").write_text('type = "fixed-k"\nk = 9\n')
     else:
-        import scc_opt.session as session
+        import scc_opt.runner.session as session
 
         monkeypatch.setattr(session, "code_hash", lambda types: "0" * 64)
     capsys.readouterr()
@@ -172,8 +172,8 @@ def test_report_rebuilds_from_saved_runs_without_running(tmp_path, monkeypatch, 
     report = (out / "report.md").read_text()
     (out / "report.md").unlink()
     (out / "notes.txt").write_text("keep")
-    import scc_opt.executors as executors
-    import scc_opt.simulation as simulation
+    import scc_opt.runner.executors as executors
+    import scc_opt.simulation.single as simulation
 
     def boom(*a, **k):
         raise AssertionError("report must not run anything")
@@ -192,7 +192,7 @@ def test_report_rebuilds_from_saved_runs_without_running(tmp_path, monkeypatch, 
 
 @pytest.mark.parametrize("value", [12345.0, float("nan"), "abc", None])
 def test_a_saved_run_edited_since_is_not_reused(tmp_path, value):
-    from scc_opt.runstore import RunStore
+    from scc_opt.runner.runstore import RunStore
 
     out = tmp_path / "out"
     assert run_cli("run", "smoke", "--out", out, "--no-figures") == 0
@@ -284,3 +284,33 @@ def test_cli_progress_on_a_terminal_and_quiet(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "stderr", tty)
     assert run_cli("run", "smoke", "--out", tmp_path / "b", "--no-figures", "--quiet") == 0
     assert tty.getvalue() == ""
+
+
+def test_the_code_fingerprint_sees_code_not_docstrings_or_comments(tmp_path):
+    """--resume's code hash is over each module's syntax tree without docstrings: editing a
+    docstring or a comment keeps the saved runs; a changed constant or statement does not."""
+    from scc_opt.runner.runstore import _code_digest, code_hash
+
+    base = 'def f(x):\n    """Doc."""\n    return 2 * x  # double\n'
+    same = [
+        'def f(x):\n    """Another doc, longer."""\n    return 2 * x  # a new comment\n',
+        "def f(x):\n    return 2 * x\n",  # the docstring removed
+        '"""A module doc."""\n\n\ndef f(x):\n    """Doc."""\n\n    return 2 * x\n',
+    ]
+    changed = [
+        'def f(x):\n    """Doc."""\n    return 3 * x\n',
+        'def f(y):\n    """Doc."""\n    return 2 * y\n',
+        'def f(x):\n    """Doc."""\n    x = x + 0\n    return 2 * x\n',
+    ]
+    d0 = _code_digest(base.encode(), "m.py")
+    for text in same:
+        assert _code_digest(text.encode(), "m.py") == d0, text
+    for text in changed:
+        assert _code_digest(text.encode(), "m.py") != d0, text
+    # a docstring that is the whole body leaves a valid tree, unlike an empty body
+    assert _code_digest(b'def g():\n    """Only a doc."""\n', "m.py") == _code_digest(
+        b"def g():\n    pass\n", "m.py"
+    )
+    # the package's own hash is stable from call to call and a hex SHA-256
+    h = code_hash()
+    assert h == code_hash() and len(h) == 64 and int(h, 16) >= 0

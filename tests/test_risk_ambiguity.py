@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scc_opt import Belief, load_planner, load_scenario
-from scc_opt.errors import ConfigError
+from scc_opt.core.errors import ConfigError
 from scc_opt.planning.efe import EFEOptions, EFEPlanner
 
 from .conftest import random_belief

@@ -77,13 +77,13 @@ def brute_force(sc, W, N, budget=None):
 # ----------------------------------------------------------------------------- structure
 def test_problem_is_dpp():
     sc = Scenario.paper()
-    assert CoupledSensing(sc, 4).problem.is_dpp()
-    assert CoupledSensing(sc, 3, budget=90, relaxation="clarabel").problem.is_dpp()
+    assert CoupledSensing(sc, 4, integer="exact").problem.is_dpp()
+    assert CoupledSensing(sc, 3, budget=90, relaxation="clarabel", integer="exact").problem.is_dpp()
 
 
 def test_sensing_cost_constant_matches_scenario():
     sc = load_scenario("paper", alpha=1e-2)
-    cs = CoupledSensing(sc, 1)
+    cs = CoupledSensing(sc, 1, integer="exact")
     k = np.arange(1, sc.sensing.K + 1, dtype=float)
     # the program's separable term in s = k^2 equals the model's J_s(k)
     mine = cs.objective_model.sep_terms(k[None, :] ** 2)[0]
@@ -95,7 +95,7 @@ def test_gammas_match_reference_and_factor():
     rng = np.random.default_rng(3)
     sc = Scenario.paper()
     Qs, Rs, Qf = spd(rng, 0.1, 10), np.diag([0.02, 0.05]), spd(rng, 0.1, 1)
-    cs = CoupledSensing(sc, 7, stage_Q=Qs, stage_R=Rs, terminal_Q=Qf)
+    cs = CoupledSensing(sc, 7, stage_Q=Qs, stage_R=Rs, terminal_Q=Qf, integer="exact")
     np.testing.assert_allclose(cs.gammas, ref_gammas(sc, 7, Qs, Rs, Qf), rtol=1e-10, atol=1e-12)
     GtG = np.einsum("nij,nik->njk", cs.gamma_factors, cs.gamma_factors)
     np.testing.assert_allclose(GtG, cs.gammas, rtol=1e-10, atol=1e-12)
@@ -109,14 +109,14 @@ def test_gamma_long_horizon_approaches_dare():
     P = solve_discrete_are(A, B, Qs, Rs)
     H = B.T @ P @ B + Rs
     L = np.linalg.solve(H, B.T @ P @ A)
-    cs = CoupledSensing(sc, 200)
+    cs = CoupledSensing(sc, 200, integer="exact")
     np.testing.assert_allclose(cs.gammas[0], L.T @ H @ L, rtol=1e-6, atol=1e-9)
 
 
 def test_covariances_and_objective_match_reference():
     rng = np.random.default_rng(11)
     sc = load_scenario("paper", alpha=1e-2)
-    cs = CoupledSensing(sc, 6)
+    cs = CoupledSensing(sc, 6, integer="exact")
     for _ in range(5):
         W = spd(rng)
         k = rng.uniform(1, sc.sensing.K, 6)
@@ -130,7 +130,7 @@ def test_gradient_matches_central_differences():
     rng = np.random.default_rng(5)
     for alpha in (1e-3, 1e-1):
         sc = load_scenario("paper", alpha=alpha)
-        cs = CoupledSensing(sc, 5)
+        cs = CoupledSensing(sc, 5, integer="exact")
         for _ in range(4):
             W = spd(rng)
             s = rng.uniform(1, sc.sensing.K, 5) ** 2
@@ -149,7 +149,7 @@ def test_gradient_matches_central_differences():
 def test_clarabel_relaxation_is_tight(N):
     rng = np.random.default_rng(100 + N)
     sc = Scenario.paper()
-    cs = CoupledSensing(sc, N, relaxation="clarabel")
+    cs = CoupledSensing(sc, N, relaxation="clarabel", integer="exact")
     for W in (np.array(sc.dynamics.Q), spd(rng), spd(rng, 1e-3, 1e-2)):
         s, value, status, _ = cs.relax_conic(W)
         assert status == "optimal"
@@ -167,7 +167,7 @@ def test_clarabel_relaxation_is_tight(N):
 def test_root_bounds_agree_with_budget_and_node_box():
     rng = np.random.default_rng(7)
     sc = load_scenario("paper", alpha=1e-3)
-    cs = CoupledSensing(sc, 4, budget=100)
+    cs = CoupledSensing(sc, 4, budget=100, integer="exact")
     for _ in range(3):
         W = spd(rng)
         s_r, lb_r, _, _ = cs.relax(W, backend="riccati")
@@ -191,7 +191,9 @@ def test_exact_matches_brute_force(N, bound, chords):
     rng = np.random.default_rng(20 + N)
     for alpha in ALPHAS:
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(sc, N, relaxation=bound, tol=1e-11, chords=chords)
+        cs = CoupledSensing(
+            sc, N, relaxation=bound, sensing_tol=1e-11, chords=chords, integer="exact"
+        )
         for W in (spd(rng), spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N)
             res = cs.solve(W)
@@ -212,7 +214,9 @@ def test_exact_with_budget_matches_brute_force(N, budget, bound):
     rng = np.random.default_rng(40 + N)
     for alpha in (1e-3, 1e-2):
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(sc, N, budget=budget, relaxation=bound, tol=1e-11)
+        cs = CoupledSensing(
+            sc, N, budget=budget, relaxation=bound, sensing_tol=1e-11, integer="exact"
+        )
         for W in (spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N, budget=budget)
             res = cs.solve(W)
@@ -226,7 +230,7 @@ def test_bound_below_objective_and_round_not_better_than_exact():
     rng = np.random.default_rng(9)
     for alpha in (1e-3, 1e-1):
         sc = load_scenario("paper", alpha=alpha)
-        exact = CoupledSensing(sc, 4, node_limit=2000, time_limit_s=20)
+        exact = CoupledSensing(sc, 4, node_limit=2000, time_limit_s=20, integer="exact")
         rnd = CoupledSensing(sc, 4, integer="round")
         relaxed = CoupledSensing(sc, 4, integer="relaxed")
         for _ in range(3):
@@ -247,7 +251,7 @@ def test_bound_below_objective_and_round_not_better_than_exact():
 
 def test_node_limit_reports_incumbent_and_gap():
     sc = load_scenario("paper", alpha=1e-3)
-    cs = CoupledSensing(sc, 10, node_limit=3)
+    cs = CoupledSensing(sc, 10, node_limit=3, integer="exact")
     res = cs.solve(np.array(sc.dynamics.Q))
     assert res.status == "node_limit"
     assert res.nodes <= 3 + 2
@@ -257,7 +261,7 @@ def test_node_limit_reports_incumbent_and_gap():
 
 def test_clarabel_failure_falls_back_to_riccati(monkeypatch):
     sc = load_scenario("paper", K=8, alpha=1e-2)
-    cs = CoupledSensing(sc, 2, relaxation="clarabel", tol=1e-11)
+    cs = CoupledSensing(sc, 2, relaxation="clarabel", sensing_tol=1e-11, integer="exact")
     monkeypatch.setattr(cs, "relax_conic", lambda W, kl, kh: (None, np.nan, "solver_error", 0.0))
     W = np.array(sc.dynamics.Q)
     with warnings.catch_warnings():
@@ -274,25 +278,25 @@ def test_clarabel_failure_falls_back_to_riccati(monkeypatch):
 def test_argument_errors():
     sc = Scenario.paper()
     with pytest.raises(ConfigError, match="horizon"):
-        CoupledSensing(sc, 0)
+        CoupledSensing(sc, 0, integer="exact")
     with pytest.raises(ConfigError, match="k_min"):
-        CoupledSensing(sc, 2, k_min=0)
+        CoupledSensing(sc, 2, k_min=0, integer="exact")
     with pytest.raises(ConfigError, match="k_max"):
-        CoupledSensing(sc, 2, k_max=65)
+        CoupledSensing(sc, 2, k_max=65, integer="exact")
     with pytest.raises(ConfigError, match="k_max.*k_min"):
-        CoupledSensing(sc, 2, k_min=10, k_max=5)
+        CoupledSensing(sc, 2, k_min=10, k_max=5, integer="exact")
     with pytest.raises(ConfigError, match="budget.*infeasible budget"):
-        CoupledSensing(sc, 3, k_min=4, budget=11)
+        CoupledSensing(sc, 3, k_min=4, budget=11, integer="exact")
     with pytest.raises(ConfigError, match="integer"):
         CoupledSensing(sc, 2, integer="heuristic")
     with pytest.raises(ConfigError, match="relaxation"):
-        CoupledSensing(sc, 2, relaxation="gurobi")
-    with pytest.warns(DeprecationWarning, match="bound"):  # the old name still works
-        assert CoupledSensing(sc, 2, bound="clarabel").relaxation == "clarabel"
+        CoupledSensing(sc, 2, relaxation="gurobi", integer="exact")
+    with pytest.warns(FutureWarning, match="bound"):  # the old name still works (one place)
+        assert CoupledSensing(sc, 2, bound="clarabel", integer="exact").relaxation == "clarabel"
     # a planner file giving both names, differently: refused, not one silently dropped
     with pytest.raises(ConfigError, match=r"field 'bound': give 'relaxation' only"):
         load_planner("coupled-n10", sc, bound="riccati", relaxation="clarabel")
-    cs = CoupledSensing(sc, 2)
+    cs = CoupledSensing(sc, 2, integer="exact")
     with pytest.raises(ConfigError, match="W"):
         cs.solve(-np.eye(4))
     with pytest.raises(ConfigError, match="'s'"):
@@ -310,8 +314,8 @@ def test_chord_bound_is_valid_and_tighter(alpha):
     sc = load_scenario("paper", alpha=alpha)
     N = 4
     rng = np.random.default_rng(5)
-    on = CoupledSensing(sc, N, chords=True)
-    off = CoupledSensing(sc, N, chords=False)
+    on = CoupledSensing(sc, N, chords=True, integer="exact")
+    off = CoupledSensing(sc, N, chords=False, integer="exact")
     gammas = ref_gammas(sc, N)
     for _ in range(3):
         W = spd(rng)

@@ -116,7 +116,7 @@ def _sabotaged(paper, step, u=None, k=None):
     ],
 )
 def test_a_non_finite_value_stops_the_run_naming_step_and_planner(paper, u, k, pattern):
-    from scc_opt.errors import SimulationError
+    from scc_opt.core.errors import SimulationError
 
     planner = _sabotaged(paper, step=4, u=u, k=k)
     with pytest.raises(SimulationError, match=pattern) as exc:
@@ -130,7 +130,7 @@ def test_a_non_finite_value_stops_the_run_naming_step_and_planner(paper, u, k, p
 def test_an_overflowing_control_cost_is_reported_at_its_own_step(paper):
     """J_c is computed in one batch: u = 1e160 at step 4 overflows u' R u there, and the
     run still stops naming step 4 and the control cost, whatever fails after it."""
-    from scc_opt.errors import SimulationError
+    from scc_opt.core.errors import SimulationError
 
     planner = _sabotaged(paper, step=4, u=[1e160, 0.0])
     with pytest.raises(SimulationError, match="control cost is not finite") as exc:
@@ -141,7 +141,7 @@ def test_an_overflowing_control_cost_is_reported_at_its_own_step(paper):
 def test_simulation_error_survives_a_worker_process():
     import pickle
 
-    from scc_opt.errors import SimulationError
+    from scc_opt.core.errors import SimulationError
 
     e = pickle.loads(pickle.dumps(SimulationError("u is nan", planner="p", step=3, seed=1)))
     assert (e.reason, e.planner, e.step, e.seed) == ("u is nan", "p", 3, 1)

@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from scc_opt import ConfigError
-from scc_opt.tomlio import MAX_CONFIG_BYTES, read_toml
+from scc_opt.core.tomlio import MAX_CONFIG_BYTES, read_toml
 
 
 def test_reads_a_regular_file(tmp_path):
@@ -15,13 +15,6 @@ def test_reads_a_regular_file(tmp_path):
     p.write_text('a = 1\nb = "x"\n[t]\nc = [1.5, 2]\n')
     assert read_toml(p) == {"a": 1, "b": "x", "t": {"c": [1.5, 2]}}
     assert read_toml(str(p)) == read_toml(p)
-
-
-def test_model_keeps_read_toml_importable():
-    from scc_opt import model
-    from scc_opt.planning import config
-
-    assert model.read_toml is read_toml and config.read_toml is read_toml
 
 
 @pytest.mark.parametrize(
@@ -126,7 +119,7 @@ def test_bad_path_text(path, pattern):
 
 
 def test_name_too_long_from_the_os(tmp_path, monkeypatch):
-    import scc_opt.tomlio as tomlio
+    import scc_opt.core.tomlio as tomlio
 
     def too_long(path, *a, **k):
         raise OSError(errno.ENAMETOOLONG, "File name too long", str(path))

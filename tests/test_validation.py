@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scc_opt import ConfigError
-from scc_opt.validation import (
+from scc_opt.core.validation import (
     MAX_CONDITION,
     MAX_INT,
     MAX_MAGNITUDE,

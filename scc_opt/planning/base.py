@@ -1,4 +1,4 @@
-"""The planner protocol, the :class:`Plan` result and the planner registry.
+"""The planner protocol and the :class:`Plan` result (the registry is :mod:`.registry`).
 
 A planner is built once for a :class:`~scc_opt.model.Scenario` (any convex
 program is constructed at that time) and then called every closed-loop step:
@@ -18,12 +18,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError, PlanningError
+from ..core.errors import ConfigError, PlanningError
+from ..core.validation import as_int
 from ..inference import Belief
-from ..model import NU, Scenario
-from ..validation import as_int
+from ..model import NU, Fleet, Scenario
 
-__all__ = ["Plan", "Planner", "PlannerOptions", "register", "planner_types", "planner_class"]
+__all__ = ["Plan", "BasePlanner", "Planner", "PlannerOptions", "OPTIMAL_STATUSES", "PLANS_FOR"]
 
 #: Statuses that count as a successful plan.
 OPTIMAL_STATUSES = ("optimal", "closed_form")
@@ -94,6 +94,7 @@ class Plan:
         u_sequence,
         k_sequence,
         status,
+        *,
         objective=math.nan,
         solver="closed-form",
         solve_time_s=0.0,
@@ -105,7 +106,8 @@ class Plan:
         nodes=0,
         info=None,
     ):
-        # the fields' order and defaults, written out: a plan is built every step, and one
+        # u, k_next, the sequences and the status by position; the rest by keyword only.
+        # The fields' order and defaults, written out: a plan is built every step, and one
         # update of the instance dict costs half of the 15 frozen setattr calls of the
         # generated __init__ (tests/test_planner_guards.py keeps the two in step)
         u = np.asarray(u, dtype=float)
@@ -166,18 +168,73 @@ class PlannerOptions:
             raise exc.located(source) if source else exc from None
 
 
-class Planner(ABC):
-    """Base class of every planner.
+#: What a planner type plans for: one UAV (:class:`Planner`) or a fleet on one slot budget
+#: (:class:`~scc_opt.planning.fleet.FleetPlanner`).
+PLANS_FOR = ("uav", "fleet")
 
-    Subclasses set ``type_name`` and ``Options`` and implement :meth:`plan`.
+
+class BasePlanner(ABC):
+    """What every registered planner type declares (design.md, "Planner protocol").
+
+    Class attributes
+    ----------------
+    type_name : str
+        The ``type`` of its planner files.
+    Options : type
+        Its :class:`PlannerOptions` dataclass (the planner file's other keys).
+    plans_for : {"uav", "fleet"}
+        What it is built for: a :class:`~scc_opt.model.Scenario` or a
+        :class:`~scc_opt.model.Fleet`. :meth:`check_target` enforces it, once, for the
+        constructor, the planner specs and the experiment files alike.
     """
 
     type_name: ClassVar[str] = ""
     Options: ClassVar[type[PlannerOptions]] = PlannerOptions
+    plans_for: ClassVar[str] = "uav"
+
+    @classmethod
+    def check_target(cls, target, name: str | None = None) -> None:
+        """Raise :class:`ConfigError` (field ``planner``) unless ``target`` is what this type
+        plans for: a :class:`Scenario` for ``"uav"``, a :class:`Fleet` for ``"fleet"``."""
+        fleet = isinstance(target, Fleet)
+        label = f"planner {name!r} (type {cls.type_name!r})" if name else f"{cls.__name__}"
+        if cls.plans_for == "fleet" and not fleet:
+            raise ConfigError(
+                f"{label} plans for a fleet: it needs a fleet experiment (a [fleet] table or"
+                " fleet = <file>), or a Fleet to be built for",
+                field="planner",
+            )
+        if cls.plans_for == "uav" and fleet:
+            raise ConfigError(
+                f"{label} plans for one UAV; a fleet needs a fleet planner (e.g."
+                " fleet-coupled), whose 'control' names the UAVs' planner",
+                field="planner",
+            )
+        if not fleet and not isinstance(target, Scenario):
+            raise ConfigError(
+                f"expected a Scenario or a Fleet, got {type(target).__name__}", field="scenario"
+            )
+
+    @abstractmethod
+    def plan(self, belief, step: int):
+        """Plan at closed-loop ``step``."""
+
+    @abstractmethod
+    def checked(self, plan, step: int):
+        """Return ``plan`` if it is finite and in range, else raise :class:`PlanningError`."""
+
+
+class Planner(BasePlanner):
+    """Base class of every single-UAV planner.
+
+    Subclasses set ``type_name`` and ``Options`` and implement :meth:`plan`.
+    """
+
+    plans_for: ClassVar[str] = "uav"
 
     def __init__(self, scenario: Scenario, options: PlannerOptions | None = None, name=None):
-        if not isinstance(scenario, Scenario):
-            raise ConfigError("expected a Scenario", field="scenario")
+        if type(scenario) is not Scenario:  # the common case costs one type check
+            self.check_target(scenario, name)
         self.scenario = scenario
         self.options = options if options is not None else self.Options()
         self.name = name or self.type_name
@@ -212,7 +269,7 @@ class Planner(ABC):
 
     def checked(self, plan: Plan, step: int) -> Plan:
         """Return ``plan`` if ``u`` is finite and every ``k`` an integer in
-        :attr:`k_bounds`; otherwise raise :class:`~scc_opt.errors.PlanningError` (design.md,
+        :attr:`k_bounds`; otherwise raise :class:`~scc_opt.core.errors.PlanningError` (design.md,
         "Statuses and fallback")."""
         # a sum is finite only if every term is (summed as Python floats: no reductions)
         if not math.isfinite(sum(plan.u.tolist()) + sum(plan.u_sequence.ravel().tolist())):
@@ -231,25 +288,3 @@ class Planner(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, options={self.options!r})"
-
-
-_REGISTRY: dict[str, type[Planner]] = {}
-
-
-def register(cls: type[Planner]) -> type[Planner]:
-    """Class decorator: make a planner available under ``cls.type_name``."""
-    _REGISTRY[cls.type_name] = cls
-    return cls
-
-
-def planner_types() -> list[str]:
-    """Names of the registered planner types."""
-    return sorted(_REGISTRY)
-
-
-def planner_class(type_name: str, source: str | None = None) -> type[Planner]:
-    if type_name not in _REGISTRY:  # user planners: entry points or "package.module:Class"
-        from ..plugins import load_planner_type
-
-        return load_planner_type(type_name, source)
-    return _REGISTRY[type_name]

@@ -23,10 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.validation import as_int
 from ..inference import Belief
 from ..model import Scenario
-from ..validation import as_int
-from .base import Plan, Planner, PlannerOptions, register
+from .base import Plan, Planner, PlannerOptions
+from .registry import register
 
 __all__ = [
     "aif_control",

@@ -20,12 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
 from ..inference import Belief
-from .base import Plan, PlannerOptions, register
+from .base import Plan, PlannerOptions
+from .control import make_control_loop
 from .control.options import ControlOptions
-from .control.risk_ambiguity import make_control_loop
 from .qp_planner import QPPlanner
+from .registry import register
 from .sensing.options import SensingOptions, resolve_k_bounds
 from .sensing.rules import make_rule
 
@@ -93,21 +94,21 @@ class EFEPlanner(QPPlanner):
         info = {"planned_mean": res.mean, "control_note": res.note}
         if dec.info:
             info.update(dec.info)
-        plan = Plan(  # positional, in the fields' order (a plan is built every step)
-            U[0],  # u
-            dec.k[0],  # k_next
-            U,  # u_sequence
-            dec.k,  # k_sequence
+        plan = Plan(
+            U[0],
+            dec.k[0],
+            U,
+            dec.k,
             status,
-            res.objective,
-            self.control.solver_name,  # solver
-            sol.solve_time_s + dec.solve_time_s,
-            sol.update_time_s,
-            sol.reported_time_s,  # reported_solve_time_s
-            sol.iterations,
-            dec.bound,
-            dec.gap,
-            dec.nodes,
-            info,
+            objective=res.objective,
+            solver=self.control.solver_name,
+            solve_time_s=sol.solve_time_s + dec.solve_time_s,
+            update_time_s=sol.update_time_s,
+            reported_solve_time_s=sol.reported_time_s,
+            iterations=sol.iterations,
+            bound=dec.bound,
+            gap=dec.gap,
+            nodes=dec.nodes,
+            info=info,
         )
         return self.checked(plan, step)

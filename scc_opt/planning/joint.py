@@ -57,16 +57,18 @@ import math
 import time
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
+from ..core.validation import as_int, as_positive
 from ..inference import Belief
-from ..validation import as_int, as_positive
-from .base import Plan, PlannerOptions, register
+from .base import Plan, PlannerOptions
 from .control.options import ControlOptions
 from .control.prediction import planned_means
 from .control.risk_ambiguity import RiskAmbiguityLoop
 from .qp_planner import QPPlanner
+from .registry import register
 from .sensing.options import SensingOptions, resolve_k_bounds
 from .sensing.rules import make_rule
 
@@ -165,8 +167,6 @@ class JointPlanner(QPPlanner):
         self.rule = make_rule(scenario, sopts, o.horizon, self.k_max, self.control.problem.Qs[-1])
         self.program = self.rule.program
         self.cq = self.control.exact.cq  # the certainty-equivalent condensed QP
-        import daqp
-
         self._daqp = daqp
         sens = scenario.sensing
         self._grad_scale = sens.nominal_info_coeff / sens.snr  # grad a = a0 grad gamma / gamma0

@@ -16,15 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..core.errors import ConfigError
+from ..core.validation import as_choice, as_int
 from ..inference import Belief
-from ..validation import as_choice, as_int
-from .base import Plan, PlannerOptions, register
+from .base import Plan, PlannerOptions
 from .control.backends.cvxpy_ import CvxpyBackend
 from .control.loop import ControlLoop
 from .control.options import ControlOptions
 from .control.problem import ControlProblem
 from .qp_planner import QPPlanner
+from .registry import register
 from .sensing.options import resolve_k_bounds
 
 __all__ = ["OneHotOptions", "OneHotPlanner", "OneHotSensing"]
@@ -110,7 +111,7 @@ class OneHotPlanner(QPPlanner):
                 field="objective",
             )
         self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
-        import cvxpy as cp
+        import cvxpy as cp  # lazy: imported when a one-hot program is built
 
         if o.integer == "exact" and o.mip_solver not in cp.installed_solvers():
             raise ConfigError(

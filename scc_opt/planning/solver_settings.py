@@ -28,7 +28,7 @@ def clarabel_kwargs(tol: float, max_iter: int | None = None) -> dict:
 def clarabel_settings(tol: float, max_iter: int, *, for_update: bool = True):
     """A quiet ``clarabel.DefaultSettings``; ``for_update`` disables presolve, which
     Clarabel's ``update()`` of the problem data requires."""
-    import clarabel
+    import clarabel  # lazy: a planner that never builds a Clarabel program does not load it
 
     st = clarabel.DefaultSettings()
     st.verbose = False

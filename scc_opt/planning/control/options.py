@@ -25,8 +25,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ...core.validation import MAX_HORIZON, as_choice, as_int, as_pd_matrix, as_positive
 from ...model import NX
-from ...validation import MAX_HORIZON, as_choice, as_int, as_pd_matrix, as_positive
+from .backends import BACKENDS
 from .constraints import CONSTRAINT_BUILDERS, ConstraintSet, build_constraints
 
 __all__ = ["ControlOptions", "OBJECTIVES", "MAX_HORIZON"]
@@ -58,8 +59,6 @@ class ControlOptions:
     max_iter: int = 100
 
     def __post_init__(self):
-        from .backends import BACKENDS
-
         s = object.__setattr__
         s(self, "horizon", as_int("horizon", self.horizon, minimum=1, maximum=MAX_HORIZON))
         s(self, "objective", as_choice("objective", self.objective, OBJECTIVES))

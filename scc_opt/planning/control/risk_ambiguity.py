@@ -39,14 +39,13 @@ import dataclasses
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
 from ...inference import Belief
 from .loop import ControlLoop, ControlResult
 from .prediction import planned_means
 
 __all__ = [
     "RiskAmbiguityLoop",
-    "make_control_loop",
     "predicted_covariances",
     "ambiguity",
     "ambiguity_grad",
@@ -156,11 +155,3 @@ class RiskAmbiguityLoop(ControlLoop):
         res = self._solve(m, W, xs)
         obj = self.objective_at(m, W, xd, res.U) if np.all(np.isfinite(res.U)) else float("nan")
         return dataclasses.replace(res, objective=obj)
-
-
-def make_control_loop(scenario, copts, backend=None) -> ControlLoop:
-    """The control loop of ``copts.objective``: :class:`RiskAmbiguityLoop` for
-    ``"risk-ambiguity"``, else :class:`~.loop.ControlLoop`."""
-    if copts.objective == "risk-ambiguity":
-        return RiskAmbiguityLoop(scenario, copts, backend)
-    return ControlLoop(scenario, copts, backend)

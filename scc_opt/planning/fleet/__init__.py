@@ -10,18 +10,15 @@
 """
 
 from .planners import (
-    FLEET_TYPES,
     FleetCoupled,
     FleetEqual,
     FleetPaper,
     FleetPlan,
     FleetPlanner,
-    is_fleet_type,
 )
 from .program import FleetSensing, FleetSensingResult, slot_coupling
 
 __all__ = [
-    "FLEET_TYPES",
     "FleetCoupled",
     "FleetEqual",
     "FleetPaper",
@@ -29,6 +26,5 @@ __all__ = [
     "FleetPlanner",
     "FleetSensing",
     "FleetSensingResult",
-    "is_fleet_type",
     "slot_coupling",
 ]

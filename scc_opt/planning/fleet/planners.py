@@ -1,7 +1,7 @@
 r"""Fleet planners: every UAV's control planner plus one allocation of the slot budget.
 
 design.md, section "Fleet". A fleet planner is built once for a
-:class:`~scc_opt.fleet.Fleet`: it builds the control planner named by its ``control``
+:class:`~scc_opt.model.fleet.Fleet`: it builds the control planner named by its ``control``
 option (any planner file, e.g. ``efe-n10``) once per UAV, and every slot
 
 1. plans each UAV's input from its own belief (the control planner's own ``k`` is not
@@ -18,13 +18,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from ...errors import ConfigError, PlanningError
-from ...model import NU
-from ...validation import as_choice, as_int, as_positive, as_str
-from ..base import OPTIMAL_STATUSES, PlannerOptions, register
+from ...core.errors import ConfigError, PlanningError
+from ...core.validation import as_choice, as_int, as_str
+from ...model import NU, Fleet
+from ..base import OPTIMAL_STATUSES, BasePlanner, PlannerOptions
+from ..registry import planner_class, register
+from ..sensing.options import check_search_limits
+from ..specs import load_planner_spec
 from .allocation import equal_split, paper_split
 from .program import FLEET_INTEGER_MODES, FleetSensing
 
@@ -34,8 +38,6 @@ __all__ = [
     "FleetEqual",
     "FleetPaper",
     "FleetCoupled",
-    "FLEET_TYPES",
-    "is_fleet_type",
 ]
 
 
@@ -83,37 +85,27 @@ class FleetOptions(PlannerOptions):
 
     def __post_init__(self):
         as_str("control", self.control, max_len=4095)
-        from ..config import load_planner_spec
-
         try:
             spec = load_planner_spec(self.control)
         except ConfigError as exc:  # the option that named it, then the file's own error
             raise ConfigError(str(exc), field="control") from None
-        if is_fleet_type(spec.type):
+        if planner_class(spec.type, spec.source).plans_for != "uav":
             raise ConfigError("expected a single-UAV control planner", field="control")
 
 
-class FleetPlanner:
+class FleetPlanner(BasePlanner):
     """Base class of the fleet planners (module docstring); subclasses implement
-    :meth:`allocate`."""
+    :meth:`allocate`. A plugin adds a fleet planner by subclassing it (``plans_for =
+    "fleet"``), as a single-UAV plugin subclasses :class:`~scc_opt.Planner`."""
 
-    type_name = ""
+    plans_for: ClassVar[str] = "fleet"
     Options = FleetOptions
 
-    def __init__(self, fleet, options=None, name=None):
-        from ...fleet import Fleet
-
-        if not isinstance(fleet, Fleet):
-            raise ConfigError(
-                "a fleet planner plans for a fleet: use it in an experiment with a [fleet]"
-                " table (or fleet = <file>)",
-                field="type",
-            )
+    def __init__(self, fleet: Fleet, options=None, name=None):
+        self.check_target(fleet, name)
         self.fleet = fleet
         self.options = options if options is not None else self.Options()
         self.name = name or self.type_name
-        from ..config import load_planner_spec
-
         spec = load_planner_spec(self.options.control)
         self.controls = [spec.build(sc) for sc in fleet.uavs]
         self.horizon = max(p.horizon for p in self.controls)
@@ -142,11 +134,6 @@ class FleetPlanner:
         ksched, diag = self.allocate(beliefs, plans, step)
         ksched = np.asarray(ksched, dtype=int)
         k = ksched[:, 0]
-        if k.min() < fl.k_min or k.max() > fl.K or k.sum() > fl.slot_budget:
-            raise PlanningError(
-                f"planner {self.name!r} at step {step}: allocation {k.tolist()} outside"
-                f" {fl.k_min}..{fl.K} or over the slot budget {fl.slot_budget}"
-            )
         status = "optimal"
         for p in plans:
             if p.status not in OPTIMAL_STATUSES:
@@ -156,7 +143,7 @@ class FleetPlanner:
         if status == "optimal" and sens != "optimal":
             status = f"sensing:{sens}"
         u = np.stack([p.u for p in plans]).reshape(fl.M, NU)
-        return FleetPlan(
+        plan = FleetPlan(
             u=u,
             k=k,
             k_schedule=ksched,
@@ -169,6 +156,20 @@ class FleetPlanner:
             solve_time_s=sum(p.solve_time_s for p in plans) + diag.get("solve_time_s", 0.0),
             info=diag,
         )
+        return self.checked(plan, step)
+
+    def checked(self, plan: FleetPlan, step: int) -> FleetPlan:
+        """Return ``plan`` if its inputs are finite and its allocation ``k`` (M,) lies in
+        ``k_min..K`` within the slot budget; otherwise raise :class:`PlanningError`."""
+        fl, k = self.fleet, plan.k
+        if not np.all(np.isfinite(plan.u)):
+            raise PlanningError(f"planner {self.name!r} at step {step}: no finite input")
+        if k.min() < fl.k_min or k.max() > fl.K or k.sum() > fl.slot_budget:
+            raise PlanningError(
+                f"planner {self.name!r} at step {step}: allocation {k.tolist()} outside"
+                f" {fl.k_min}..{fl.K} or over the slot budget {fl.slot_budget}"
+            )
+        return plan
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, options={self.options!r})"
@@ -220,12 +221,9 @@ class FleetCoupledOptions(FleetOptions):
         s(self, "integer", as_choice("integer", self.integer, FLEET_INTEGER_MODES))
         if self.horizon is not None:
             s(self, "horizon", as_int("horizon", self.horizon, minimum=1, maximum=500))
-        s(self, "node_limit", as_int("node_limit", self.node_limit, minimum=1, maximum=10**7))
-        tl = as_positive("time_limit_s", self.time_limit_s)
-        if tl > 3600:
-            raise ConfigError(f"expected at most 3600 s, got {tl:g}", "time_limit_s")
-        s(self, "time_limit_s", tl)
-        s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
+        limits = check_search_limits(self.node_limit, self.time_limit_s, self.sensing_tol)
+        for name, value in zip(("node_limit", "time_limit_s", "sensing_tol"), limits, strict=True):
+            s(self, name, value)
 
 
 @register
@@ -293,11 +291,3 @@ class FleetCoupled(FleetPlanner):
             "solve_time_s": res.solve_time_s,
             "per_uav_objective": res.per_uav,
         }
-
-
-FLEET_TYPES = (FleetEqual.type_name, FleetPaper.type_name, FleetCoupled.type_name)
-
-
-def is_fleet_type(type_name: str) -> bool:
-    """Whether a planner type is a fleet planner."""
-    return type_name in FLEET_TYPES

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
+from ...core.validation import as_choice, as_int, as_positive
 from ...model import NX
-from ...validation import as_choice, as_int, as_positive
 from ..riccati import finite_horizon_weights
 from ..sensing.branch_bound import branch_and_bound
 from ..sensing.coupling import Coupling

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 
+import daqp
 import numpy as np
 
 from .objective import _Rows
@@ -491,8 +492,6 @@ class FleetRelaxations:
 
     def _qp(self, H, g, A, bu, bl):
         """``min 1/2 d'Hd + g'd`` s.t. ``bl <= A d <= bu`` by DAQP -> ``(d, lam, ok)``."""
-        import daqp
-
         sense = np.zeros(A.shape[0], dtype=np.int32)
         x, _, flag, info = daqp.solve(H, g, A, bu, bl, sense, primal_tol=1e-12)
         x = np.asarray(x, dtype=float)

@@ -4,8 +4,8 @@
 from .branch_bound import BranchAndBoundResult, branch_and_bound
 from .coupling import Coupling
 from .information import CovarianceObjective
-from .options import SensingOptions
-from .program import INTEGER_MODES, RELAXATIONS, CoupledSensing, SensingResult
+from .options import INTEGER_MODES, RELAXATIONS, SensingOptions
+from .program import CoupledSensing, SensingResult
 from .rules import CoupledRule, GoalPriorRule, SensingDecision
 
 __all__ = [

@@ -53,7 +53,7 @@ class ConicRelaxation:
         budget: float | None,
         settings: dict,
     ):
-        import cvxpy as cp
+        import cvxpy as cp  # lazy: only relaxation = "clarabel" builds a cvxpy program
 
         self.obj, self.budget, self.settings = obj, budget, settings
         N, A = obj.N, obj.A
@@ -108,7 +108,7 @@ class ConicRelaxation:
 
     def solve(self, W, kl, kh) -> ConicResult:
         """Solve on the node ``k in [kl, kh]`` from the covariance ``W`` (4, 4)."""
-        import cvxpy as cp
+        import cvxpy as cp  # lazy: only relaxation = "clarabel" builds a cvxpy program
 
         prob, p, T = self.problem, self._params, self.T
         Y0 = T @ np.linalg.solve(W, T)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
 from ...model import NX, Scenario
 
 __all__ = ["CovarianceObjective", "Chords", "CSTEP"]

@@ -21,16 +21,30 @@ at their defaults with ``sensing = "goal-prior"`` (a planner accepts no option i
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, fields
 
-from ...errors import ConfigError
-from ...validation import as_bool, as_choice, as_int, as_positive
-from .program import INTEGER_MODES, RELAXATIONS
+from ...core.errors import ConfigError
+from ...core.validation import as_bool, as_choice, as_int, as_positive
 
-__all__ = ["SensingOptions", "SENSING_RULES", "COUPLED_ONLY", "resolve_k_max", "resolve_k_bounds"]
+__all__ = [
+    "SensingOptions",
+    "SENSING_RULES",
+    "INTEGER_MODES",
+    "RELAXATIONS",
+    "COUPLED_ONLY",
+    "MAX_NODES",
+    "MAX_TIME_S",
+    "check_search_limits",
+    "resolve_k_max",
+    "resolve_k_bounds",
+]
 
 SENSING_RULES = ("goal-prior", "coupled", "joint")
+#: how the integer schedule is found, and how the relaxations are solved
+INTEGER_MODES = ("relaxed", "round", "exact")
+RELAXATIONS = ("riccati", "clarabel")
 #: options read only by the coupled rule
 COUPLED_ONLY = (
     "integer",
@@ -83,17 +97,30 @@ class SensingOptions:
         s(self, "relaxation", as_choice("relaxation", self.relaxation, RELAXATIONS))
         s(self, "k_min", as_int("k_min", self.k_min, minimum=1))
         if self.k_max is not None:
-            s(self, "k_max", as_int("k_max", self.k_max, minimum=self.k_min))
+            s(self, "k_max", as_int("k_max", self.k_max, minimum=1))
+            if self.k_max < self.k_min:
+                raise ConfigError(
+                    f"expected k_max >= k_min = {self.k_min}, got {self.k_max}", field="k_max"
+                )
         if self.budget is not None:
             s(self, "budget", as_int("budget", self.budget, minimum=1))
-        s(self, "node_limit", as_int("node_limit", self.node_limit, minimum=1, maximum=MAX_NODES))
-        tl = as_positive("time_limit_s", self.time_limit_s)
-        if tl > MAX_TIME_S:
-            raise ConfigError(f"expected at most {MAX_TIME_S:g} s, got {tl:g}", "time_limit_s")
-        s(self, "time_limit_s", tl)
-        s(self, "sensing_tol", as_positive("sensing_tol", self.sensing_tol, allow_zero=True))
+        limits = check_search_limits(self.node_limit, self.time_limit_s, self.sensing_tol)
+        for name, value in zip(("node_limit", "time_limit_s", "sensing_tol"), limits, strict=True):
+            s(self, name, value)
         if self.channel_aware is not None:
             s(self, "channel_aware", as_bool("channel_aware", self.channel_aware))
+
+    def replace(self, **changes) -> SensingOptions:
+        """A copy with ``changes`` (keys of this class), validated again; an unknown key is
+        a :class:`ConfigError` listing the valid ones."""
+        valid = {f.name for f in fields(self)}
+        for key in changes:
+            if key not in valid:
+                raise ConfigError(
+                    f"unknown sensing option; valid options are: {', '.join(sorted(valid))}",
+                    field=key,
+                )
+        return dataclasses.replace(self, **changes)
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -113,6 +140,17 @@ class SensingOptions:
                 raise ConfigError(
                     "only read with sensing = 'coupled' (the goal-prior rule ignores it)", name
                 )
+
+
+def check_search_limits(node_limit, time_limit_s, sensing_tol) -> tuple[int, float, float]:
+    """The integer search's limits, validated: ``1 <= node_limit <= MAX_NODES``,
+    ``0 < time_limit_s <= MAX_TIME_S`` (s), ``sensing_tol >= 0`` (the fleet program's
+    options use the same checks)."""
+    nodes = as_int("node_limit", node_limit, minimum=1, maximum=MAX_NODES)
+    tl = as_positive("time_limit_s", time_limit_s)
+    if tl > MAX_TIME_S:
+        raise ConfigError(f"expected at most {MAX_TIME_S:g} s, got {tl:g}", "time_limit_s")
+    return nodes, tl, as_positive("sensing_tol", sensing_tol, allow_zero=True)
 
 
 def resolve_k_max(scenario, k_min: int, k_max: int | None) -> int:

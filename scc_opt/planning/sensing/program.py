@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
+from ...core.validation import as_bool, as_choice, as_int, as_pd_matrix
 from ...model import NU, NX, Scenario
-from ...validation import as_bool, as_choice, as_int, as_pd_matrix, as_positive
 from ..riccati import finite_horizon_weights
 from ..solver_settings import SENSING_CLARABEL
 from .branch_bound import branch_and_bound
@@ -35,12 +34,10 @@ from .conic import ConicRelaxation
 from .coupling import Coupling
 from .information import CovarianceObjective
 from .newton import Relaxation, budget_secant, newton_relax
+from .options import RELAXATIONS, SensingOptions, resolve_k_bounds
 from .rounding import local_search, round_repair
 
-__all__ = ["SensingResult", "CoupledSensing", "INTEGER_MODES", "RELAXATIONS"]
-
-INTEGER_MODES = ("relaxed", "round", "exact")
-RELAXATIONS = ("riccati", "clarabel")
+__all__ = ["SensingResult", "CoupledSensing"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,17 +80,6 @@ class SensingResult:
     fallbacks: int = 0
 
 
-def _relaxation_alias(relaxation, bound):
-    if bound is not None:
-        warnings.warn(
-            "CoupledSensing(bound=...) is deprecated; use relaxation=...",
-            DeprecationWarning,
-            stacklevel=3,
-        )
-        return bound
-    return relaxation
-
-
 class CoupledSensing:
     r"""The coupled N-step sensing program (module docstring).
 
@@ -102,26 +88,26 @@ class CoupledSensing:
     scenario : Scenario
     horizon : int
         ``N >= 1``, planned measurements at ``t+1..t+N``.
-    k_min, k_max : int
-        ``1 <= k_min <= k_max <= K`` (``k_max`` default ``K``).
-    budget : float, optional
-        ``sum_tau k_tau <= budget``; must be ``>= N * k_min``.
-    integer : {"exact", "round", "relaxed"}
-    relaxation : {"riccati", "clarabel"}
-        How relaxations are solved (``bound`` is the deprecated name).
+    options : SensingOptions, optional
+        The parsed sensing options (:class:`~.options.SensingOptions`, the same defaults and
+        limits as the planner files): ``k_min``, ``k_max`` (default ``K``), ``budget``
+        (``sum_tau k_tau <= budget``, at least ``N * k_min``), ``integer``
+        (``"round"`` by default, ``"exact"`` or ``"relaxed"``), ``relaxation``
+        (``"riccati"`` or ``"clarabel"``), ``node_limit``, ``time_limit_s`` (wall-clock
+        limit of one :meth:`solve`) and ``sensing_tol`` (optimality tolerance of the integer
+        search, absolute and relative). The rule's own keys (``sensing``,
+        ``channel_aware``) are not read here.
     stage_Q, stage_R, terminal_Q : array_like, optional
         Planner weights ``Qs`` (4x4, default ``Q_goal``), ``Rs`` (2x2, default ``R_goal``),
         ``Qf`` (4x4, default ``Qs``).
-    node_limit : int
-    time_limit_s : float
-        Wall-clock limit of one :meth:`solve`.
-    tol : float
-        Optimality tolerance of the integer search, absolute and relative.
     clarabel_settings : dict, optional
     chords : bool
         Chord-strengthened relaxations on one-step intervals.
     info_coeff : float or array_like of shape (N,), optional
         ``a_tau`` (default: the model's constant).
+    **overrides
+        Keys of :class:`~.options.SensingOptions` replacing those of ``options``
+        (``CoupledSensing(sc, 4, integer="exact")``), validated by it.
 
     Attributes
     ----------
@@ -135,52 +121,39 @@ class CoupledSensing:
         self,
         scenario: Scenario,
         horizon: int,
+        options: SensingOptions | None = None,
         *,
-        k_min: int = 1,
-        k_max: int | None = None,
-        budget: float | None = None,
-        integer: str = "exact",
-        relaxation: str = "riccati",
         stage_Q=None,
         stage_R=None,
         terminal_Q=None,
-        node_limit: int = 200,
-        time_limit_s: float = 5.0,
-        tol: float = 1e-7,
         clarabel_settings: dict | None = None,
         chords: bool = True,
         info_coeff=None,
-        bound: str | None = None,
+        **overrides,
     ):
         if not isinstance(scenario, Scenario):
             raise ConfigError(
                 f"expected a Scenario, got {type(scenario).__name__}", field="scenario"
             )
         self.scenario = scenario
-        K = scenario.sensing.K
-        self.N = N = as_int("horizon", horizon, minimum=1)
-        self.k_min = as_int("k_min", k_min, minimum=1, maximum=K)
-        self.k_max = K if k_max is None else as_int("k_max", k_max, minimum=1, maximum=K)
-        if self.k_max < self.k_min:
+        opts = options if options is not None else SensingOptions()
+        if not isinstance(opts, SensingOptions):
             raise ConfigError(
-                f"expected k_max >= k_min = {self.k_min}, got {self.k_max}", field="k_max"
+                f"expected SensingOptions, got {type(opts).__name__}", field="options"
             )
-        if budget is not None:
-            budget = as_positive("budget", budget)
-            if budget < N * self.k_min:
-                raise ConfigError(
-                    f"infeasible budget: expected >= horizon * k_min = {N * self.k_min}, "
-                    f"got {budget:g}",
-                    field="budget",
-                )
-        self.budget = budget
-        self.coupling = Coupling.budget(N, budget)
-        self.integer = as_choice("integer", integer, INTEGER_MODES)
-        relaxation = _relaxation_alias(relaxation, bound)
-        self.relaxation = as_choice("relaxation", relaxation, RELAXATIONS)
-        self.node_limit = as_int("node_limit", node_limit, minimum=1, maximum=10**7)
-        self.time_limit_s = as_positive("time_limit_s", time_limit_s)
-        self.tol = as_positive("tol", tol, allow_zero=True)
+        if overrides:
+            opts = opts.replace(**overrides)
+        self.options = opts
+        self.N = N = as_int("horizon", horizon, minimum=1)
+        self.k_min = opts.k_min
+        self.k_max = resolve_k_bounds(scenario, opts.k_min, opts.k_max, opts.budget, N)
+        self.budget = opts.budget
+        self.coupling = Coupling.budget(N, opts.budget)
+        self.integer = opts.integer
+        self.relaxation = opts.relaxation
+        self.node_limit = opts.node_limit
+        self.time_limit_s = opts.time_limit_s
+        self.tol = opts.sensing_tol
         if clarabel_settings is not None and not isinstance(clarabel_settings, dict):
             raise ConfigError("expected a dict of Clarabel settings", field="clarabel_settings")
         self.clarabel_settings = {**SENSING_CLARABEL, **(clarabel_settings or {})}
@@ -204,11 +177,6 @@ class CoupledSensing:
         self._conic = None
         if self.relaxation == "clarabel":
             self._build_conic()
-
-    @property
-    def bound(self) -> str:
-        """Deprecated name of :attr:`relaxation`."""
-        return self.relaxation
 
     # ------------------------------------------------------------------ checks
     def _check_W(self, W) -> np.ndarray:

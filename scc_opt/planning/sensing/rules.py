@@ -113,17 +113,10 @@ def make_rule(scenario: Scenario, opts, horizon: int, k_max: int, terminal_Q):
         CoupledSensing(
             scenario,
             horizon,
-            k_min=opts.k_min,
-            k_max=k_max,
-            budget=opts.budget,
-            integer=opts.integer,
-            relaxation=opts.relaxation,
+            opts,
             stage_Q=scenario.goal.Q_goal,
             stage_R=scenario.goal.R_goal,
             terminal_Q=terminal_Q,
-            node_limit=opts.node_limit,
-            time_limit_s=opts.time_limit_s,
-            tol=opts.sensing_tol,
         ),
         channel_aware=opts.channel_aware is not False,
     )

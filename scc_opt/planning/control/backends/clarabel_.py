@@ -25,7 +25,7 @@ class ClarabelBackend:
     name = "clarabel"
 
     def __init__(self, problem: ControlProblem):
-        import clarabel
+        import clarabel  # lazy: loaded when a Clarabel backend is built
 
         self.qp = qp = SparseQP(problem)
         self.problem = problem

@@ -27,7 +27,7 @@ __all__ = ["CvxpyBackend"]
 def _rows(c, expr):
     """cvxpy constraints ``lower <= expr <= upper`` on the vector ``expr`` (N,) of
     ``c @ z_t`` over the steps (one vectorised constraint per side)."""
-    import cvxpy as cp
+    import cvxpy as cp  # lazy: cvxpy is slow to import and only this backend uses it
 
     if np.isfinite(c.upper) and c.lower == -c.upper:
         return [cp.abs(expr) <= c.upper]

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from ....errors import ConfigError
+from ....core.errors import ConfigError
 from ....model import NU
 from ..condensed import CondensedQP
 from ..problem import ControlProblem

@@ -16,7 +16,18 @@ import importlib.resources
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["KINDS", "ConfigEntry", "installed_dir", "search_dirs", "list_configs", "print_list"]
+from .errors import ConfigError
+from .validation import as_path
+
+__all__ = [
+    "KINDS",
+    "ConfigEntry",
+    "installed_dir",
+    "search_dirs",
+    "list_configs",
+    "config_dirs",
+    "find_config",
+]
 
 #: Kinds of named configs, each a folder of TOML files.
 KINDS = ("planners", "experiments")
@@ -46,7 +57,7 @@ def installed_dir(kind: str) -> Path | None:
     # a package installed from a wheel is a plain folder; a zipped package is not supported
     if isinstance(shipped, Path) and shipped.is_dir():
         return shipped
-    package_dir = Path(__file__).resolve().parent
+    package_dir = Path(__file__).resolve().parents[1]  # scc_opt/ (this file is scc_opt/core/)
     checkout = package_dir.parent / kind
     if checkout.is_dir() and (package_dir.parent / "pyproject.toml").is_file():
         return checkout
@@ -95,36 +106,29 @@ def list_configs(kind: str) -> list[ConfigEntry]:
     return sorted(found.values(), key=lambda e: e.name)
 
 
-def print_list(stream=None) -> None:
-    """Print the planners and experiments that names resolve to, and where from."""
-    import sys
+def config_dirs(kind: str) -> list[Path]:
+    """Folders searched for named configs of ``kind`` (``"planners"`` or ``"experiments"``):
+    ``./<kind>`` then the installed copy."""
+    return [folder for folder, _ in search_dirs(kind)]
 
-    from .errors import ConfigError
-    from .model import read_toml
-    from .planning.base import planner_types
-    from .plugins import entry_point_types
 
-    out = stream if stream is not None else sys.stdout
-    for kind in KINDS:
-        dirs = ", ".join(
-            f"{origin} = {folder}" for folder, origin in search_dirs(kind) if folder.is_dir()
-        )
-        print(f"{kind}: ({dirs or 'none found'})", file=out)
-        for e in list_configs(kind):
-            try:
-                data = read_toml(e.path)
-                desc = data.get("description", "")
-                tag = f"[{data['type']}] " if kind == "planners" and "type" in data else ""
-            except ConfigError as exc:
-                tag, desc = "", f"(invalid: {exc})"
-            where = e.origin + (" (shadows installed)" if e.shadows else "")
-            print(f"  {e.name:<28} {where:<14} {tag}{desc}", file=out)
-    from .model import SCENARIO_NAMES, shipped_scenario_names
-
-    names = [*SCENARIO_NAMES, *shipped_scenario_names()]
-    print(f"scenarios (built in, then experiments/scenarios): {', '.join(names)}", file=out)
-    print(f"planner types: {', '.join(planner_types())}", file=out)
-    plugins = entry_point_types()
-    if plugins:
-        listed = ", ".join(f"{name} ({value})" for name, value in plugins)
-        print(f"plugin planner types (entry points 'scc_opt.planners'): {listed}", file=out)
+def find_config(kind: str, name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    """Resolve a config given as a path or as a bare name (``"greedy"``)."""
+    p = as_path(kind[:-1], name_or_path)
+    candidates = [p]
+    if relative_to is not None and not p.is_absolute():
+        candidates.append(relative_to / p)
+    if p.suffix != ".toml":
+        stem = p.name
+        if relative_to is not None:
+            candidates.append(relative_to.parent / kind / f"{stem}.toml")
+            candidates.append(relative_to / f"{stem}.toml")
+        candidates += [d / f"{stem}.toml" for d in config_dirs(kind)]
+    for c in candidates:
+        if c.is_file():
+            return c
+    known = sorted({f.stem for d in config_dirs(kind) if d.is_dir() for f in d.glob("*.toml")})
+    raise ConfigError(
+        f"no such {kind[:-1]} file or name; known names: {', '.join(known) or '(none)'}",
+        source=str(name_or_path),
+    )

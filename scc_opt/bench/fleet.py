@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import platform
 import sys
-from pathlib import Path
 
 import numpy as np
 
-from .bench import MAX_REPEAT
-from .errors import ConfigError
-from .outdir import check_output_file, write_output_file
+from ..core.errors import ConfigError
+from ..core.files import RESULTS_DIR, check_output_file, write_output_file
+from ..model.fleet import load_fleet
+from ..planning.specs import load_planner
+from ..simulation.fleet import simulate_fleet
+from .planners import MAX_REPEAT
 
 __all__ = ["bench_fleet", "run_fleet_bench", "DEFAULT_FLEET_PLANNERS", "DEFAULT_SIZES"]
 
@@ -28,9 +30,6 @@ DEFAULT_SIZES = [1, 2, 4, 8, 16]
 
 def bench_fleet(planner: str, fleet, steps: int, repeat: int) -> dict:
     """Latency statistics of one fleet planner on one fleet (module docstring)."""
-    from .fleet_simulation import simulate_fleet
-    from .planning.config import load_planner
-
     p = load_planner(planner, fleet)
     plan_t, gaps, rel, nodes, statuses = [], [], [], [], {}
     for seed in range(repeat):
@@ -73,15 +72,12 @@ def run_fleet_bench(
     """Benchmark fleet planners on the first ``M`` UAVs of ``fleet`` for each ``M`` in
     ``sizes`` (with ``alpha``, the fleet's shared ``alpha`` overridden); print a table and
     write JSON (default ``results/bench-fleet.json``)."""
-    from .fleet import load_fleet
-    from .planning.config import load_planner
-
     stream = sys.stdout if stream is None else stream
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if not 1 <= repeat <= MAX_REPEAT:
         raise ConfigError(f"expected an integer in 1..{MAX_REPEAT}, got {repeat}", field="--repeat")
-    path = check_output_file(out if out else Path("results") / "bench-fleet.json")
+    path = check_output_file(out if out else RESULTS_DIR / "bench-fleet.json")
     base = load_fleet(fleet) if alpha is None else load_fleet(fleet, alpha=alpha)
     sizes = sizes or [m for m in DEFAULT_SIZES if m <= base.M]
     for m in sizes:

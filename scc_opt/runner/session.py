@@ -6,7 +6,7 @@ writing the results folder:
 1. :meth:`RunSession.open` checks everything that can be wrong (executor, scheduler,
    ``--resume`` fingerprints) before anything is written;
 2. :meth:`RunSession.run` saves each run into the work folder as it completes (see
-   :mod:`scc_opt.runstore`) and shows the progress;
+   :mod:`scc_opt.runner.runstore`) and shows the progress;
 3. :meth:`RunSession.save_into` copies the saved runs into the new results folder,
    :meth:`RunSession.finish` removes the work folder.
 
@@ -19,17 +19,16 @@ saved runs, without computing anything.
 
 from __future__ import annotations
 
-import contextlib
 import sys
 from pathlib import Path
 
-from .errors import ConfigError
-from .executors import DaskExecutor, get_executor
-from .outdir import SAVED_RUNS, check_rewritable, rewrite_outputs
+from ..core.errors import ConfigError
+from ..core.files import SAVED_RUNS
+from .executors import DaskExecutor, get_executor, run_experiment
 from .progress import Progress
 from .runstore import RunStore, code_hash, experiment_hash, work_path
 
-__all__ = ["RunSession", "rebuild_report"]
+__all__ = ["RunSession"]
 
 
 def _missing_dirs(path: Path) -> list[Path]:
@@ -42,15 +41,11 @@ def _missing_dirs(path: Path) -> list[Path]:
     return out[::-1]
 
 
-def _tasks(exp) -> list[tuple[int, int]]:
-    return [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
-
-
 class RunSession:
     """The executor and the saved runs of one ``scc-opt run`` into ``out``.
 
     Use :meth:`open`; then :meth:`run`, pass :meth:`save_into` to
-    :func:`~scc_opt.report.write_outputs` as its ``extra`` hook, and call :meth:`finish`.
+    :func:`~scc_opt.output.report.write_outputs` as its ``extra`` hook, and call :meth:`finish`.
     """
 
     def __init__(self, exp, out, executor, store, saved, manifest, quiet, note):
@@ -82,7 +77,7 @@ class RunSession:
         out : Path
             The results folder (already checked by ``check_output_dir``).
         executor, workers, scheduler
-            See :func:`scc_opt.executors.get_executor`.
+            See :func:`scc_opt.runner.executors.get_executor`.
         resume : bool
             Reuse the runs saved by an earlier, interrupted run of the same experiment.
         quiet : bool
@@ -113,7 +108,7 @@ class RunSession:
             "seeds": seeds,
             "steps": steps,
             "cwd": str(Path.cwd().resolve()),
-            "tasks": len(_tasks(exp)),
+            "tasks": len(exp.tasks),
         }
         saved: dict = {}
         note = ""
@@ -127,7 +122,7 @@ class RunSession:
                 saved = done.load(exp_hash)
             else:
                 note = f"nothing saved in {store.path}; running all runs"
-            saved = {t: saved[t] for t in _tasks(exp) if t in saved}
+            saved = {t: saved[t] for t in exp.tasks if t in saved}
             if not note:
                 note = f"resuming: {len(saved)} of {manifest['tasks']} runs saved in {store.path}"
         elif store.manifest() is not None and store.run_files():
@@ -149,8 +144,6 @@ class RunSession:
 
     def run(self) -> list[dict]:
         """Compute the missing runs, saving each as it completes; all results in order."""
-        from .experiments import run_experiment
-
         if self.note:
             self._say(self.note)
         self._created = _missing_dirs(self.store.path)  # removed again by abandon()
@@ -191,7 +184,7 @@ class RunSession:
 
     def save_into(self, folder: Path) -> None:
         """``write_outputs`` hook: copy the manifest and the saved runs into ``folder``."""
-        self.store.copy_to(Path(folder) / SAVED_RUNS, _tasks(self.exp))
+        self.store.copy_to(Path(folder) / SAVED_RUNS, self.exp.tasks)
 
     def abandon(self) -> None:
         """Remove the work folder and the folders created for it (an exit with code 2
@@ -208,70 +201,3 @@ class RunSession:
     def finish(self) -> None:
         """Remove the work folder (the results folder now has the runs)."""
         self.store.remove()
-
-
-def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
-    """Rewrite ``report.md`` and the figures of a results folder from its saved runs.
-
-    Nothing is computed again. The experiment is reloaded from the file it was run from
-    (in the folder it was run in) and must still have the fingerprint of the saved runs.
-
-    Parameters
-    ----------
-    results_dir : Path
-        A folder written by ``scc-opt run``.
-    figures : bool
-        Also redraw the PNG figures.
-
-    Returns
-    -------
-    Path
-        ``results_dir``.
-
-    Raises
-    ------
-    ConfigError
-        Not a results folder with saved runs, the experiment file is gone or changed, or
-        runs are missing.
-    """
-    from .experiments import load_experiment, summarize
-    from .report import _figures, render_report
-
-    out = Path(results_dir)
-    store = RunStore(out / SAVED_RUNS)
-    doc = store.manifest()
-    if not out.is_dir() or doc is None:
-        raise ConfigError(
-            f"not a results folder with saved runs (no {store.manifest_path.name}; folders"
-            " written by an older scc-opt have none: run the experiment again)",
-            source=str(out),
-        )
-    check_rewritable(out)  # before any work: a hand-edited report.md, changed saved runs
-    cwd = Path(doc.get("cwd") or ".")
-    with contextlib.chdir(cwd) if cwd.is_dir() else contextlib.nullcontext():
-        exp = load_experiment(doc["experiment"], seeds=doc.get("seeds"), steps=doc.get("steps"))
-    if experiment_hash(exp) != doc["experiment_hash"]:
-        raise ConfigError(
-            f"{doc['experiment']} changed since the runs were made (hash"
-            f" {experiment_hash(exp)[:12]}, saved {doc['experiment_hash'][:12]}); run it again",
-            source=str(out),
-        )
-    saved = store.load(doc["experiment_hash"])
-    tasks = _tasks(exp)
-    missing = [t for t in tasks if t not in saved]
-    if missing:
-        raise ConfigError(
-            f"{len(missing)} of {len(tasks)} saved runs are missing or unreadable in"
-            f" {store.runs} (first: row {missing[0][0]}, seed {missing[0][1]})",
-            source=str(out),
-        )
-    results = [saved[t] for t in tasks]
-    summary = summarize(exp, results)
-
-    def write(tmp: Path) -> list[str]:
-        names = _figures(tmp, exp, summary, results) if figures else []
-        (tmp / "report.md").write_text(render_report(exp, summary, names))
-        return [*names, "report.md"]
-
-    rewrite_outputs(out, write)
-    return out

@@ -24,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
-from .model import Scenario, load_scenario
-from .outdir import check_output_file, write_output_file
-from .planning.base import Planner
-from .planning.config import PlannerSpec, config_dirs, load_planner_spec
-from .simulation import simulate
+from ..core.errors import ConfigError
+from ..core.files import RESULTS_DIR, check_output_file, write_output_file
+from ..core.resources import config_dirs
+from ..model import Scenario, load_scenario
+from ..planning.base import Planner
+from ..planning.specs import PlannerSpec, load_planner_spec
+from ..simulation.single import simulate
+from .compare import compare_backends
 
 __all__ = ["bench_planner", "run_bench", "run_compare", "shipped_planner_names"]
 
@@ -64,11 +66,8 @@ def shipped_planner_names() -> list[str]:
 
 
 def _is_fleet_file(path: Path) -> bool:
-    from .planning.fleet import is_fleet_type
-    from .tomlio import read_toml
-
     try:
-        return is_fleet_type(str(read_toml(path).get("type", "")))
+        return load_planner_spec(path).planner_class.plans_for == "fleet"
     except ConfigError:
         return False
 
@@ -191,7 +190,7 @@ def run_bench(
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if not 1 <= repeat <= MAX_REPEAT:
         raise ConfigError(f"expected an integer in 1..{MAX_REPEAT}, got {repeat}", field="--repeat")
-    path = check_output_file(out if out else Path("results") / "bench.json")
+    path = check_output_file(out if out else RESULTS_DIR / "bench.json")
     specs = _specs(planners)
     scenario = load_scenario(scenario)
     # planners that read the channel also run on a path-loss variant of a constant scenario
@@ -246,13 +245,11 @@ def run_bench(
 def run_compare(
     planners: list[str] | None = None, steps: int = 200, out: str | None = None, stream=None
 ) -> int:
-    """``bench --compare``: see :mod:`scc_opt.bench_compare`; prints a table, writes JSON."""
+    """``bench --compare``: see :mod:`scc_opt.bench.compare`; prints a table, writes JSON."""
     stream = sys.stdout if stream is None else stream
-    from .bench_compare import compare_backends
-
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
-    path = check_output_file(out if out else Path("results") / "bench-compare.json")
+    path = check_output_file(out if out else RESULTS_DIR / "bench-compare.json")
     scenario = Scenario.paper()
     doc = {"scenario": scenario.name, "steps": steps, "planners": {}}
     for name in planners or COMPARE_PLANNERS:
@@ -276,7 +273,7 @@ def run_compare(
 
 
 def _write_json(path: Path, doc: dict, stream) -> None:
-    """Write ``doc`` to ``path`` (:func:`~scc_opt.outdir.write_output_file`: atomically,
+    """Write ``doc`` to ``path`` (:func:`~scc_opt.core.files.write_output_file`: atomically,
     and never over a file the tool did not write)."""
     write_output_file(path, doc)
     print(f"wrote {path}", file=stream)

@@ -23,13 +23,13 @@ import time
 
 import numpy as np
 
-from .inference import Belief
-from .model import Scenario
-from .planning.config import load_planner_spec
-from .planning.control.backends import BACKENDS
-from .planning.control.condensed import kkt_residual, polish
-from .planning.control.loop import ControlLoop
-from .simulation import simulate
+from ..inference import Belief
+from ..model import Scenario
+from ..planning.control.backends import BACKENDS
+from ..planning.control.condensed import kkt_residual, polish
+from ..planning.control.loop import ControlLoop
+from ..planning.specs import load_planner_spec
+from ..simulation.single import simulate
 
 __all__ = ["compare_backends", "PEERS"]
 

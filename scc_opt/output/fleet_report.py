@@ -13,12 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["is_fleet_experiment", "fleet_report_lines", "fleet_figures"]
-
-
-def is_fleet_experiment(exp) -> bool:
-    """Whether the experiment's scenario is a fleet."""
-    return hasattr(exp.scenario, "uav_names")
+__all__ = ["fleet_report_lines", "fleet_figures"]
 
 
 def _p(params: dict) -> str:
@@ -55,7 +50,7 @@ def fleet_report_lines(exp, summary: dict) -> list[str]:
 
 def fleet_figures(out: Path, exp, summary: dict, results: list[dict]) -> list[str]:
     """Write the fleet figures (module docstring) into ``out``; returns their names."""
-    import matplotlib
+    import matplotlib  # lazy: loaded only when figures are drawn (--no-figures skips it)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -14,9 +14,9 @@ design.md, section "Fleet". Per slot ``t = 0 .. T-1`` with the UAVs' posteriors
 
 Random streams: ``SeedSequence(seed).spawn(3 M)``; UAV ``i`` takes children ``3i, 3i+1,
 3i+2`` as its ``(process, measurement, planner)`` streams, drawn up front as in
-:func:`~scc_opt.simulation.simulate` (``T x 4`` and ``T x 2`` standard normals). UAV 0's
-streams are those of :func:`~scc_opt.simulation.noise_streams`, so a fleet of one UAV is
-:func:`~scc_opt.simulation.simulate` bit for bit, and every planner run on a seed meets
+:func:`~scc_opt.simulation.single.simulate` (``T x 4`` and ``T x 2`` standard normals). UAV 0's
+streams are those of :func:`~scc_opt.simulation.single.noise_streams`, so a fleet of one UAV is
+:func:`~scc_opt.simulation.single.simulate` bit for bit, and every planner run on a seed meets
 the same disturbances (paired comparisons).
 """
 
@@ -28,73 +28,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError, PlanningError, SimulationError
-from .fleet import Fleet
-from .inference import Belief, measurement_update, predict, selected_rows
-from .simulation import batch_control_costs
-from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
+from ..core.errors import ConfigError, PlanningError, SimulationError
+from ..core.validation import MAX_SEED, MAX_STEPS, as_int, short_repr
+from ..inference import Belief, measurement_update, predict, selected_rows
+from ..model.fleet import Fleet
+from .record import RunRecord, batch_control_costs
 
-__all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams", "fleet_result"]
+__all__ = ["FleetRun", "simulate_fleet", "fleet_noise_streams"]
 
 
 @dataclass(frozen=True, eq=False)
-class FleetRun:
-    """One closed-loop fleet run; ``T`` steps, ``M`` UAVs.
+class FleetRun(RunRecord):
+    """One closed-loop fleet run: :class:`~.record.RunRecord`'s arrays with a UAV axis of
+    ``M`` after the step axis (``x`` (T+1, M, 4), ``k`` (T, M), ``control_costs`` (T, M),
+    ...); the plan times, statuses, gaps and nodes are per slot, (T,).
 
     Attributes
     ----------
-    planner : str
-    seed : int
     uav_names : tuple of str, (M,)
     slot_budget : int
-    x, means : (T+1, M, 4) true states and belief means; ``covs`` (T+1, M, 4, 4).
-    y : (T, M, 2) measurements (NaN where skipped).
-    u : (T, M, 2) inputs; ``k`` (T, M) subcarriers of the measurements at ``t+1``.
-    control_costs, sensing_costs, vfe : (T, M).
-    plan_times, solve_times : (T,) wall time of each slot's fleet plan and its solver calls.
-    statuses : (T,) fleet plan statuses; ``gaps``, ``bounds`` (T,), ``nodes`` (T,).
+    bounds : (T,) certified bounds of the slots' allocation programs.
     """
 
-    planner: str
-    seed: int
     uav_names: tuple
     slot_budget: int
-    x: np.ndarray
-    means: np.ndarray
-    covs: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    k: np.ndarray
-    control_costs: np.ndarray
-    sensing_costs: np.ndarray
-    vfe: np.ndarray
-    plan_times: np.ndarray
-    solve_times: np.ndarray
-    statuses: np.ndarray
-    gaps: np.ndarray
     bounds: np.ndarray
-    nodes: np.ndarray
-
-    @property
-    def steps(self) -> int:
-        return int(self.k.shape[0])
 
     @property
     def M(self) -> int:
         return int(self.k.shape[1])
-
-    @property
-    def control_cost(self) -> float:
-        """Sum over UAVs and steps."""
-        return float(self.control_costs.sum())
-
-    @property
-    def sensing_cost(self) -> float:
-        return float(self.sensing_costs.sum())
-
-    @property
-    def total_cost(self) -> float:
-        return self.control_cost + self.sensing_cost
 
     @property
     def per_uav_control(self) -> np.ndarray:
@@ -114,15 +76,6 @@ class FleetRun:
         """(M,) mean subcarriers of each UAV (skips count as 0)."""
         return self.k.mean(axis=0)
 
-    @property
-    def mean_subcarriers(self) -> float:
-        """Mean subcarriers per UAV and slot."""
-        return float(self.k.mean())
-
-    def status_counts(self) -> dict[str, int]:
-        vals, counts = np.unique(self.statuses, return_counts=True)
-        return {str(v): int(c) for v, c in zip(vals, counts, strict=True)}
-
 
 def fleet_noise_streams(seed: int, M: int) -> list[tuple[np.random.Generator, ...]]:
     """``[(process, measurement, planner)]`` of each UAV (module docstring)."""
@@ -138,7 +91,7 @@ def simulate_fleet(fleet: Fleet, planner, seed: int, steps: int | None = None) -
     ----------
     fleet : Fleet
     planner : FleetPlanner
-        Built for ``fleet`` (:func:`~scc_opt.planning.config.load_planner`).
+        Built for ``fleet`` (:func:`~scc_opt.planning.specs.load_planner`).
     seed : int
         In ``0 .. MAX_SEED``.
     steps : int, optional
@@ -304,30 +257,3 @@ def _simulate(fleet: Fleet, planner, seed: int, T: int) -> FleetRun:
         bounds=bounds,
         nodes=nodes,
     )
-
-
-def fleet_result(spec, planner) -> dict:
-    """One experiment run of a fleet as a plain dict (the keys of
-    :func:`scc_opt.executors.execute`, plus ``per_uav``: ``names``, ``control``,
-    ``sensing``, ``mean_k``, each (M,)); with ``keep_trace`` the trace arrays are (T, M)."""
-    fleet = spec.scenario
-    run = simulate_fleet(fleet, planner, spec.seed, spec.steps)
-    from .executors import run_numbers
-
-    out = run_numbers(spec, run)
-    out["per_uav"] = {
-        "names": list(run.uav_names),
-        "control": run.per_uav_control.tolist(),
-        "sensing": run.per_uav_sensing.tolist(),
-        "mean_k": run.per_uav_mean_k.tolist(),
-    }
-    if spec.keep_trace:
-        T = spec.steps
-        out["trace"] = {
-            "x": run.x,
-            "x_des": np.stack([sc.desired(np.arange(T + 1)) for sc in fleet.uavs], axis=1),
-            "k": run.k,
-            "cum_control": np.cumsum(run.control_costs, axis=0),
-            "cum_sensing": np.cumsum(run.sensing_costs, axis=0),
-        }
-    return out

@@ -36,10 +36,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
-from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario, resolve_paths
-from .tomlio import read_toml
-from .validation import as_bool, as_int, as_name, as_path, short_repr
+from ..core.errors import ConfigError
+from ..core.resources import config_dirs
+from ..core.tomlio import read_toml
+from ..core.validation import as_bool, as_int, as_name, as_path, short_repr
+from .scenario import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario, resolve_paths
 
 __all__ = [
     "Fleet",
@@ -276,8 +277,6 @@ def fleet_from_dict(
 
 
 def _find_fleet(name_or_path) -> Path:
-    from .planning.config import config_dirs
-
     p = as_path("fleet", name_or_path)
     if p.is_file():
         return p

@@ -1,7 +1,7 @@
 """The validation layer: every value from a file, the CLI or the public API is checked here.
 
 Each validator returns a clean value (floats, ints, read-only float arrays) or
-raises :class:`~scc_opt.errors.ConfigError` naming the field and saying what
+raises :class:`~scc_opt.core.errors.ConfigError` naming the field and saying what
 was expected. The rules, applied by every validator:
 
 - **bool is not a number**: ``true`` is refused wherever a number, an integer,
@@ -366,3 +366,8 @@ def as_name(field: str, value, source: str | None = None) -> str:
             source,
         )
     return name
+
+
+def set_field(obj, name: str, value) -> None:
+    """Set ``obj.name = value`` on a frozen dataclass (its ``__post_init__`` validating)."""
+    object.__setattr__(obj, name, value)

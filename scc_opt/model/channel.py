@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
-from .tomlio import read_toml
-from .validation import as_numeric_array, frozen_array
+from ..core.errors import ConfigError
+from ..core.tomlio import read_toml
+from ..core.validation import as_numeric_array, frozen_array
 
 __all__ = ["ChannelMap", "load_channel_map", "CHANNELS", "RHO_CLAMP", "MAX_OFFSET_DB"]
 

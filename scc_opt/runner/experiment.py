@@ -27,22 +27,16 @@ number of worker processes; results are aggregated in row/seed order.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
-import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy import stats
-
-from .errors import ConfigError
-from .model import SCENARIO_NAMES, SCENARIO_OVERRIDES, Scenario, load_scenario, resolve_paths
-from .planning.base import OPTIMAL_STATUSES, planner_class
-from .planning.config import PlannerSpec, find_config, load_planner_spec
-from .tomlio import read_toml
-from .validation import (
+from ..core.errors import ConfigError
+from ..core.resources import find_config
+from ..core.tomlio import read_toml
+from ..core.validation import (
     MAX_ROWS,
     MAX_SEED,
     MAX_SEEDS,
@@ -56,8 +50,19 @@ from .validation import (
     fmt_limit,
     short_repr,
 )
+from ..model import (
+    SCENARIO_NAMES,
+    SCENARIO_OVERRIDES,
+    Fleet,
+    Scenario,
+    load_scenario,
+    resolve_paths,
+)
+from ..model.fleet import FLEET_SWEEP_KEYS, fleet_from_dict, load_fleet
+from ..planning.registry import planner_class
+from ..planning.specs import PlannerSpec, load_planner_spec
 
-__all__ = ["Experiment", "Row", "load_experiment", "run_experiment", "summarize"]
+__all__ = ["Experiment", "Row", "load_experiment", "METRICS"]
 
 _KEYS = {
     "name",
@@ -73,7 +78,8 @@ _KEYS = {
     "paired",
     "fleet",
 }
-_METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
+#: The per-run metrics a summary and a reference row speak of.
+METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
 _NOT_SWEEPABLE = ("steps", "name")
 
 
@@ -112,6 +118,16 @@ class Experiment:
     references: tuple[dict, ...] = ()
     paired: tuple[tuple[str, str], ...] = ()
     source: str = "argument"
+
+    @property
+    def is_fleet(self) -> bool:
+        """Whether the experiment flies a fleet (a ``fleet`` key) rather than one UAV."""
+        return isinstance(self.scenario, Fleet)
+
+    @property
+    def tasks(self) -> list[tuple[int, int]]:
+        """Every ``(row, seed)`` run, row-major then in seed order (the order of results)."""
+        return [(i, s) for i in range(len(self.rows)) for s in self.seeds]
 
 
 def _fmt(v) -> str:
@@ -230,7 +246,7 @@ def _parse_top(data: dict, path: Path, src: str) -> dict[str, Any]:
 
 def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
     """``scenario`` (a name, or a TOML path relative to the experiment) and its overrides;
-    or ``fleet`` (a :class:`~scc_opt.fleet.Fleet`, design.md "Fleet")."""
+    or ``fleet`` (a :class:`~scc_opt.model.fleet.Fleet`, design.md "Fleet")."""
     if "fleet" in data:
         return _parse_fleet(data, path, src)
     ref = _located(as_str, "scenario", data.get("scenario", "paper"), source=src, max_len=4095)
@@ -256,8 +272,6 @@ def _parse_scenario(data: dict, path: Path, src: str) -> Scenario:
 def _parse_fleet(data: dict, path: Path, src: str):
     """``fleet``: a fleet file (name or path relative to the experiment) or an inline
     ``[fleet]`` table with ``[[fleet.uav]]`` entries; ``scenario_overrides`` are shared."""
-    from .fleet import fleet_from_dict, load_fleet
-
     if "scenario" in data:
         raise ConfigError("give either 'scenario' or 'fleet', not both", "scenario", src)
     ref = data["fleet"]
@@ -285,31 +299,17 @@ def _parse_fleet(data: dict, path: Path, src: str):
 
 
 def _check_fleet_planners(base, specs: list[PlannerSpec], src: str) -> None:
-    """Fleet planners in fleet experiments only, and only fleet planners there."""
-    from .fleet import Fleet
-    from .planning.fleet import is_fleet_type
-
-    fleet = isinstance(base, Fleet)
+    """Fleet planners in fleet experiments only, and only fleet planners there
+    (:meth:`PlannerSpec.check_target`), reported with the planner's index."""
     for i, spec in enumerate(specs):
-        if is_fleet_type(spec.type) and not fleet:
-            raise ConfigError(
-                f"{spec.name!r} is a fleet planner: it needs a fleet experiment ('fleet' key)",
-                f"planners[{i}]",
-                src,
-            )
-        if fleet and not is_fleet_type(spec.type):
-            raise ConfigError(
-                f"{spec.name!r} plans for one UAV; a fleet experiment takes fleet planners"
-                " (fleet-equal, fleet-paper, fleet-coupled; their 'control' names it)",
-                f"planners[{i}]",
-                src,
-            )
+        try:
+            spec.check_target(base)
+        except ConfigError as exc:
+            raise ConfigError(exc.reason, f"planners[{i}]", src) from None
 
 
 def _scenario_keys(base) -> set[str]:
     """Keys a sweep point applies to the scenario (or fleet) of a row."""
-    from .fleet import FLEET_SWEEP_KEYS, Fleet
-
     keys = set(SCENARIO_OVERRIDES)
     return keys | set(FLEET_SWEEP_KEYS) if isinstance(base, Fleet) else keys
 
@@ -427,7 +427,7 @@ def _build_rows(
             row_spec = spec.with_options(**opt_over) if opt_over else spec
             horizon = row_spec.options.get("horizon", 1)
             params = {"alpha": scen.goal.alpha, "horizon": horizon, **opt_over}
-            if hasattr(scen, "uav_names"):  # a fleet: its size and budget, no horizon
+            if isinstance(scen, Fleet):  # a fleet: its size and budget, no horizon
                 params = {"alpha": scen.goal.alpha, "uavs": scen.M, **opt_over}
                 params["slot_budget"] = scen.slot_budget
             params.update({k: v for k, v in scen_over.items() if k != "alpha"})
@@ -456,7 +456,7 @@ def _parse_references(data: dict, src: str, names: list[str]) -> tuple[dict, ...
         where = f"reference[{i}]"
         if not isinstance(ref, dict) or "planner" not in ref:
             raise ConfigError("expected a table with a 'planner' key", where, src)
-        bad = set(ref) - {"planner", "params", *_METRICS}
+        bad = set(ref) - {"planner", "params", *METRICS}
         if bad:
             raise ConfigError(f"unknown keys {sorted(bad)}", where, src)
         _planner_name(ref["planner"], f"{where}.planner", src, names)
@@ -465,7 +465,7 @@ def _parse_references(data: dict, src: str, names: list[str]) -> tuple[dict, ...
             raise ConfigError("expected a table of parameter values", f"{where}.params", src)
         for k, v in params.items():
             as_number(f"{where}.params.{k}", v, src)
-        for m in _METRICS:
+        for m in METRICS:
             if m in ref:
                 as_number(f"{where}.{m}", ref[m], src)
     return tuple(refs)
@@ -483,155 +483,4 @@ def _parse_paired(data: dict, src: str, names: list[str]) -> tuple[tuple[str, st
 
 
 def _option_names(spec: PlannerSpec) -> set[str]:
-    import dataclasses
-
     return {f.name for f in dataclasses.fields(planner_class(spec.type).Options)}
-
-
-# -- running (see scc_opt.executors) -------------------------------------------------------
-def run_experiment(
-    exp: Experiment,
-    workers: int = 1,
-    progress: Callable[[int, int], None] | None = None,
-    executor=None,
-    *,
-    saved: dict[tuple[int, int], dict] | None = None,
-    on_result: Callable[[dict], None] | None = None,
-) -> list[dict]:
-    """Run every (row, seed); returns per-run results in row-major, seed order.
-
-    Parameters
-    ----------
-    exp : Experiment
-        The experiment.
-    workers : int
-        Local worker processes (1: in this process), or the workers of the ``LocalCluster``
-        that ``executor="dask"`` starts.
-    progress : callable, optional
-        ``progress(done, total)`` after each run.
-    executor : str or Executor, optional
-        ``"local"`` (default), ``"dask"`` (a ``LocalCluster``), or an
-        :class:`~scc_opt.executors.Executor` such as ``DaskExecutor(scheduler=ADDRESS)``.
-        The numbers do not depend on it.
-    saved : dict, optional
-        ``{(row, seed): result}`` of runs already done (a resumed run): not rerun.
-    on_result : callable, optional
-        Called with each new result as it arrives (in completion order).
-    """
-    from .executors import get_executor, make_specs, run_specs
-
-    tasks = [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
-    results = {t: saved[t] for t in tasks if saved and t in saved}
-    todo = [t for t in tasks if t not in results]
-    runner = get_executor(executor, workers=workers)
-    done = len(results)
-
-    def arrived(result: dict) -> None:
-        nonlocal done
-        done += 1
-        if on_result is not None:
-            on_result(result)
-        if progress is not None:
-            progress(done, len(tasks))
-
-    results.update(run_specs(runner, make_specs(exp, todo), arrived))
-    return [results[t] for t in tasks]
-
-
-def _stat(values: np.ndarray) -> dict:
-    n = values.size
-    mean = float(values.mean())
-    std = float(values.std(ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else 0.0
-    return {"mean": mean, "std": std, "ci95": [mean - half, mean + half]}
-
-
-def summarize(exp: Experiment, results: list[dict]) -> dict:
-    """The ``summary.json`` document (see README for the schema)."""
-    rows_out = []
-    by_row: dict[int, list[dict]] = {}
-    for r in results:
-        by_row.setdefault(r["row"], []).append(r)
-    for i, row in enumerate(exp.rows):
-        rs = by_row[i]
-        plan_ms = np.concatenate([r["plan_times"] for r in rs]) * 1e3
-        solve_ms = np.concatenate([r["solve_times"] for r in rs]) * 1e3
-        counts: dict[str, int] = {}
-        for r in rs:
-            for k, v in r["status_counts"].items():
-                counts[k] = counts.get(k, 0) + v
-        out = {
-            "planner": row.planner.name,
-            "type": row.planner.type,
-            "params": row.params,
-            **{m: _stat(np.array([r[m] for r in rs])) for m in _METRICS[:3]},
-            "mean_subcarriers": float(np.mean([r["mean_subcarriers"] for r in rs])),
-            "plan_time_ms": {
-                "median": float(np.median(plan_ms)),
-                "p95": float(np.percentile(plan_ms, 95)),
-            },
-            "solve_time_ms": {"median": float(np.median(solve_ms))},
-            "status_counts": dict(sorted(counts.items())),
-            "non_optimal_steps": int(
-                sum(v for k, v in counts.items() if k not in OPTIMAL_STATUSES)
-            ),
-        }
-        zoned = [r["snr_zones"] for r in rs if "snr_zones" in r]
-        if zoned:  # a varying channel: the mean k met in each SNR zone, pooled over seeds
-            out["k_by_snr_zone"] = {}
-            for zone in zoned[0]:
-                n = sum(z[zone]["steps"] for z in zoned)
-                ksum = sum(z[zone]["k_sum"] for z in zoned)
-                out["k_by_snr_zone"][zone] = {
-                    "steps": n,
-                    "mean_k": ksum / n if n else None,
-                }
-        if "per_uav" in rs[0]:  # a fleet: per-UAV means over seeds (design.md, "Fleet")
-            out["per_uav"] = {
-                "names": list(rs[0]["per_uav"]["names"]),
-                **{
-                    m: np.mean([r["per_uav"][m] for r in rs], axis=0).tolist()
-                    for m in ("control", "sensing", "mean_k")
-                },
-            }
-        gaps = [r["gap_max"] for r in rs if np.isfinite(r["gap_max"])]
-        if gaps:
-            out["integer_gap_max"] = float(max(gaps))
-            out["nodes_mean"] = float(np.mean([r["nodes_mean"] for r in rs]))
-        rows_out.append(out)
-    return {
-        "experiment": exp.name,
-        "description": exp.description,
-        "scenario": exp.scenario.name,
-        "seeds": list(exp.seeds),
-        "steps": exp.steps,
-        "rows": rows_out,
-        "paired_differences": _paired(exp, results),
-        "references": list(exp.references),
-    }
-
-
-def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
-    """Per-seed differences ``a - b`` of each metric, at matching scenario parameters."""
-    out = []
-    per_row = {}
-    for r in results:
-        per_row.setdefault(r["row"], {})[r["seed"]] = r
-    for a, b in exp.paired:
-        for ia, ra in enumerate(exp.rows):
-            if ra.planner.name != a:
-                continue
-            for ib, rb in enumerate(exp.rows):
-                if rb.planner.name != b or ra.scenario_point != rb.scenario_point:
-                    continue
-                oa, ob = dict(ra.swept_options), dict(rb.swept_options)
-                if any(oa[k] != ob[k] for k in oa.keys() & ob.keys()):
-                    continue  # both swept on this option: pair equal values only
-                entry = {"a": a, "b": b, "params_a": ra.params, "params_b": rb.params}
-                for m in ("control_cost", "sensing_cost", "total_cost"):
-                    d = np.array([per_row[ia][s][m] - per_row[ib][s][m] for s in exp.seeds])
-                    entry[m] = _stat(d)
-                lo, hi = entry["total_cost"]["ci95"]
-                entry["verdict"] = "a lower" if hi < 0 else ("a higher" if lo > 0 else "tie")
-                out.append(entry)
-    return out

@@ -1,10 +1,8 @@
 """Executors: where the (row, seed) runs of an experiment are computed.
 
-Every run is shipped as a small picklable :class:`RunSpec` (the row's planner spec and
-scenario, the seed, the number of steps) and returns a plain dict of numbers
-(:func:`execute`). A run depends on its spec only, so every executor gives the same
-numbers; :func:`run_specs` hands results back as they complete and the caller aggregates
-them in row/seed order.
+An executor computes :class:`~.runs.RunSpec` s with :func:`~.runs.execute`. A run depends
+on its spec only, so every executor gives the same numbers; :func:`run_specs` hands
+results back as they complete and the caller aggregates them in row/seed order.
 
 :class:`LocalExecutor`
     The default: in this process (``workers=1``) or a pool of ``workers`` spawned processes.
@@ -16,163 +14,22 @@ them in row/seed order.
 
 from __future__ import annotations
 
-import math
 import os
 import signal
-import uuid
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Iterator
 
-import numpy as np
-
-from .errors import ConfigError
-from .model import Scenario
-from .planning.config import PlannerSpec
-from .simulation import simulate
+from ..core.errors import ConfigError
+from .experiment import Experiment
+from .runs import RunSpec, execute, make_specs
 
 __all__ = [
-    "RunSpec",
     "Executor",
     "LocalExecutor",
     "DaskExecutor",
-    "execute",
     "get_executor",
-    "make_specs",
     "run_specs",
+    "run_experiment",
 ]
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One (row, seed) run of an experiment: everything a worker needs to compute it.
-
-    Attributes
-    ----------
-    batch : str
-        Identifies the experiment run the spec belongs to (a worker builds a row's planner
-        once per batch and reuses it for that row's seeds).
-    row, seed : int
-        The row index in ``Experiment.rows`` and the seed.
-    steps : int
-        Closed-loop steps.
-    keep_trace : bool
-        Also return the state, subcarrier and cumulative cost traces (for the figures).
-    planner : PlannerSpec
-        The row's planner.
-    scenario : Scenario
-        The row's scenario.
-    """
-
-    batch: str
-    row: int
-    seed: int
-    steps: int
-    keep_trace: bool
-    planner: PlannerSpec
-    scenario: Scenario
-
-    @property
-    def task(self) -> tuple[int, int]:
-        """``(row, seed)``."""
-        return (self.row, self.seed)
-
-
-def make_specs(exp, tasks: Iterable[tuple[int, int]] | None = None) -> list[RunSpec]:
-    """The specs of an experiment's runs (all, or the ``(row, seed)`` pairs of ``tasks``).
-
-    The first seed of each row keeps its traces (the figures plot it).
-    """
-    batch = uuid.uuid4().hex
-    first = exp.seeds[0]
-    if tasks is None:
-        tasks = [(i, s) for i in range(len(exp.rows)) for s in exp.seeds]
-    return [
-        RunSpec(batch, i, s, exp.steps, s == first, exp.rows[i].planner, exp.rows[i].scenario)
-        for i, s in tasks
-    ]
-
-
-# planners built in this process: {(batch, row): planner}; cleared when a new batch comes
-_PLANNERS: dict[tuple[str, int], Any] = {}
-
-
-def execute(spec: RunSpec, planners: dict | None = None) -> dict:
-    """Compute one run; returns its numbers as a plain dict (picklable, JSON-able).
-
-    Parameters
-    ----------
-    spec : RunSpec
-        The run.
-    planners : dict, optional
-        Cache of built planners keyed by ``(batch, row)`` (default: this process's).
-
-    Returns
-    -------
-    dict
-        ``row``, ``seed``, ``control_cost``, ``sensing_cost``, ``total_cost``,
-        ``mean_subcarriers``, ``plan_times``, ``solve_times``, ``status_counts``,
-        ``gap_max``, ``nodes_mean`` and, with ``keep_trace``, ``trace``.
-    """
-    cache = _PLANNERS if planners is None else planners
-    key = (spec.batch, spec.row)
-    planner = cache.get(key)
-    if planner is None:  # build once per process and row (convex programs are built here)
-        if any(b != spec.batch for b, _ in cache):
-            cache.clear()
-        planner = cache[key] = spec.planner.build(spec.scenario)
-    if hasattr(spec.scenario, "uav_names"):  # a fleet (design.md, "Fleet")
-        from .fleet_simulation import fleet_result
-
-        return fleet_result(spec, planner)
-    run = simulate(spec.scenario, planner, spec.seed, spec.steps)
-    out = run_numbers(spec, run)
-    if spec.scenario.sensing.varying:
-        out["snr_zones"] = snr_zones(run.snr, run.k, spec.scenario.sensing.snr)
-    if spec.keep_trace:
-        out["trace"] = {
-            "x": run.x,
-            "x_des": spec.scenario.desired(np.arange(spec.steps + 1)),
-            "k": run.k,
-            "cum_control": np.cumsum(run.control_costs),
-            "cum_sensing": np.cumsum(run.sensing_costs),
-            "snr": run.snr,
-        }
-    return out
-
-
-#: SNR zones of a varying channel, by the SNR met against the nominal one, in dB
-#: (design.md, "Channel models"): below -3 dB, within +-3 dB, above +3 dB.
-SNR_ZONES = (("low", -math.inf, -3.0), ("nominal", -3.0, 3.0), ("high", 3.0, math.inf))
-
-
-def snr_zones(snr: np.ndarray, k: np.ndarray, nominal: float) -> dict:
-    """Steps and the sum of ``k`` in each of :data:`SNR_ZONES` (``snr``, ``k``: (T,))."""
-    rel_db = 10.0 * np.log10(np.asarray(snr, float) / nominal)
-    out = {}
-    for name, lo, hi in SNR_ZONES:
-        sel = (rel_db >= lo) & (rel_db < hi)
-        out[name] = {"steps": int(sel.sum()), "k_sum": int(np.asarray(k)[sel].sum())}
-    return out
-
-
-def run_numbers(spec: RunSpec, run) -> dict:
-    """The numbers every run result has (a :class:`~scc_opt.simulation.Run` or a fleet run):
-    ``row``, ``seed``, the three costs, ``mean_subcarriers``, the time arrays,
-    ``status_counts``, ``gap_max`` and ``nodes_mean``."""
-    return {
-        "row": spec.row,
-        "seed": spec.seed,
-        "control_cost": run.control_cost,
-        "sensing_cost": run.sensing_cost,
-        "total_cost": run.total_cost,
-        "mean_subcarriers": run.mean_subcarriers,
-        "plan_times": run.plan_times,
-        "solve_times": run.solve_times,
-        "status_counts": run.status_counts(),
-        "gap_max": float(np.nanmax(run.gaps)) if np.any(np.isfinite(run.gaps)) else math.nan,
-        "nodes_mean": float(run.nodes.mean()),
-    }
 
 
 class Executor:
@@ -396,3 +253,50 @@ def run_specs(
     if missing:  # pragma: no cover - an executor that lost runs is a bug
         raise RuntimeError(f"the {executor.name} executor returned no result for {missing}")
     return out
+
+
+def run_experiment(
+    exp: Experiment,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    executor=None,
+    *,
+    saved: dict[tuple[int, int], dict] | None = None,
+    on_result: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Run every (row, seed); returns per-run results in row-major, seed order.
+
+    Parameters
+    ----------
+    exp : Experiment
+        The experiment.
+    workers : int
+        Local worker processes (1: in this process), or the workers of the ``LocalCluster``
+        that ``executor="dask"`` starts.
+    progress : callable, optional
+        ``progress(done, total)`` after each run.
+    executor : str or Executor, optional
+        ``"local"`` (default), ``"dask"`` (a ``LocalCluster``), or an
+        :class:`~scc_opt.runner.executors.Executor` such as ``DaskExecutor(scheduler=ADDRESS)``.
+        The numbers do not depend on it.
+    saved : dict, optional
+        ``{(row, seed): result}`` of runs already done (a resumed run): not rerun.
+    on_result : callable, optional
+        Called with each new result as it arrives (in completion order).
+    """
+    tasks = exp.tasks
+    results = {t: saved[t] for t in tasks if saved and t in saved}
+    todo = [t for t in tasks if t not in results]
+    runner = get_executor(executor, workers=workers)
+    done = len(results)
+
+    def arrived(result: dict) -> None:
+        nonlocal done
+        done += 1
+        if on_result is not None:
+            on_result(result)
+        if progress is not None:
+            progress(done, len(tasks))
+
+    results.update(run_specs(runner, make_specs(exp, todo), arrived))
+    return [results[t] for t in tasks]

@@ -28,77 +28,33 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError, SimulationError
-from .inference import (
+from ..core.errors import ConfigError, SimulationError
+from ..core.validation import MAX_SEED, MAX_STEPS, as_int, short_repr
+from ..inference import (
     Belief,
     measurement_update,
     predict,
     selected_rows,
     selection_index,
 )
-from .model import Scenario
-from .planning.base import Planner
-from .validation import MAX_SEED, MAX_STEPS, as_int, short_repr
+from ..model import Scenario
+from ..planning.base import Planner
+from .record import RunRecord, batch_control_costs
 
 __all__ = ["Run", "simulate", "noise_streams"]
 
 
 @dataclass(frozen=True, eq=False)
-class Run:
-    """One closed-loop run. Arrays are indexed by step; ``T`` = steps.
+class Run(RunRecord):
+    """One closed-loop run of one UAV (:class:`~.record.RunRecord`'s arrays, without the UAV
+    axis), plus the SNR each measurement met.
 
     Attributes
     ----------
-    x : (T+1, 4) true states; ``means`` (T+1, 4), ``covs`` (T+1, 4, 4) beliefs.
-    y : (T, 2) measurements ``y_1..y_T``.
-    u : (T, 2) applied inputs; ``k`` (T,) subcarriers of ``y_1..y_T``.
-    control_costs, sensing_costs, vfe : (T,) per-step costs and free energy.
-    plan_times, solve_times : (T,) wall time of ``plan()`` and of its solver calls (s).
-    statuses : (T,) plan statuses; ``gaps`` (T,), ``nodes`` (T,) for integer planners.
     snr : (T,) the linear SNR ``gamma(x_{t+1})`` met by each measurement ``y_1..y_T``.
     """
 
-    planner: str
-    seed: int
-    x: np.ndarray
-    means: np.ndarray
-    covs: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    k: np.ndarray
-    control_costs: np.ndarray
-    sensing_costs: np.ndarray
-    vfe: np.ndarray
-    plan_times: np.ndarray
-    solve_times: np.ndarray
-    statuses: np.ndarray
-    gaps: np.ndarray
-    nodes: np.ndarray
     snr: np.ndarray
-
-    @property
-    def steps(self) -> int:
-        return int(self.u.shape[0])
-
-    @property
-    def control_cost(self) -> float:
-        return float(self.control_costs.sum())
-
-    @property
-    def sensing_cost(self) -> float:
-        return float(self.sensing_costs.sum())
-
-    @property
-    def total_cost(self) -> float:
-        return self.control_cost + self.sensing_cost
-
-    @property
-    def mean_subcarriers(self) -> float:
-        return float(self.k.mean())
-
-    def status_counts(self) -> dict[str, int]:
-        vals, counts = np.unique(self.statuses, return_counts=True)
-        return {str(v): int(c) for v, c in zip(vals, counts, strict=True)}
 
 
 def noise_streams(seed: int) -> tuple[np.random.Generator, ...]:
@@ -266,12 +222,6 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         nodes=nodes,
         snr=snr,
     )
-
-
-def batch_control_costs(err: np.ndarray, u: np.ndarray, Qg, Rg) -> np.ndarray:
-    """``J_c = err' Q_goal err + u' R_goal u`` per row of ``err`` (T, 4) and ``u`` (T, 2)
-    (shared by the single-UAV and the fleet loops, so their numbers agree bit for bit)."""
-    return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
 
 
 def _non_finite(u, x, m, W, jc, vfe) -> str:

@@ -3,7 +3,7 @@
 :func:`read_toml` reads a TOML file defensively: only regular files (never a
 device such as ``/dev/zero``, a FIFO, a socket or a folder), at most
 :data:`MAX_CONFIG_BYTES` (1 MiB), strictly UTF-8. Every failure is a
-:class:`~scc_opt.errors.ConfigError` naming the file: not found, permission
+:class:`~scc_opt.core.errors.ConfigError` naming the file: not found, permission
 denied, a NUL byte in the path, a name too long, not valid UTF-8 (with line
 and column), malformed TOML.
 """

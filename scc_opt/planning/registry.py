@@ -1,4 +1,7 @@
-"""User planners: planner types from other packages, without forking scc_opt.
+"""The planner registry: planner types by name, built in or from other packages.
+
+Built-in planner modules register their classes with :func:`register`; user planners
+(plugins) extend the registry without forking scc_opt.
 
 A planner TOML names its type in one of three ways::
 
@@ -11,14 +14,16 @@ An entry point is declared by the user's package, e.g. in its ``pyproject.toml``
     [project.entry-points."scc_opt.planners"]
     my-planner = "my_package.planners:MyPlanner"
 
-The class must subclass :class:`scc_opt.Planner`, implement ``plan(belief, step) -> Plan``
+The class must subclass :class:`scc_opt.Planner` (one UAV: ``plan(belief, step) -> Plan``)
+or :class:`scc_opt.planning.fleet.FleetPlanner` (a fleet: ``allocate(beliefs, plans, step)``),
+which declare what it plans for (``plans_for``), implement ``plan(belief, step) -> Plan``
 and have an ``Options`` dataclass subclassing :class:`scc_opt.PlannerOptions` (the keys of
 the planner TOML besides ``type``, ``name`` and ``description``). A plugin that cannot be
 imported, is not such a class, or rejects its options raises :class:`ConfigError` naming the
 plugin (the CLI prints it on one line and exits with code 2). In the loop, a plugin's
 ``plan`` or ``reset`` that raises (or calls ``sys.exit``), or a ``plan`` that returns
 anything but a :class:`~scc_opt.Plan` with a finite ``u`` and integer ``k`` in range
-(:meth:`~scc_opt.Planner.checked`), raises :class:`~scc_opt.errors.PlanningError` naming the
+(:meth:`~scc_opt.Planner.checked`), raises :class:`~scc_opt.core.errors.PlanningError` naming the
 plugin and the step: the run stops with exit 2, nothing written. Ctrl-C passes through.
 
 Built-in type names take precedence over entry points of the same name.
@@ -33,16 +38,47 @@ import inspect
 import re
 from typing import Any
 
-from .errors import ConfigError, PlanningError
-from .planning.base import Plan, Planner, PlannerOptions, planner_types
+from ..core.errors import ConfigError, PlanningError
+from .base import PLANS_FOR, BasePlanner, Plan, PlannerOptions
 
-__all__ = ["GROUP", "entry_point_types", "load_planner_type", "plugin_source_files"]
+__all__ = [
+    "GROUP",
+    "register",
+    "planner_types",
+    "planner_class",
+    "entry_point_types",
+    "load_planner_type",
+    "plugin_source_files",
+]
 
 #: The entry-point group that user packages register planner types in.
 GROUP = "scc_opt.planners"
 
 _REF = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
-_CACHE: dict[str, type[Planner]] = {}
+_CACHE: dict[str, type[BasePlanner]] = {}
+
+
+_REGISTRY: dict[str, type[BasePlanner]] = {}
+
+
+def register(cls: type[BasePlanner]) -> type[BasePlanner]:
+    """Class decorator: make a planner available under ``cls.type_name``."""
+    _REGISTRY[cls.type_name] = cls
+    return cls
+
+
+def planner_types(plans_for: str | None = None) -> list[str]:
+    """Names of the registered planner types (those planning for ``"uav"`` or ``"fleet"``
+    only, if given)."""
+    return sorted(n for n, c in _REGISTRY.items() if plans_for in (None, c.plans_for))
+
+
+def planner_class(type_name: str, source: str | None = None) -> type[BasePlanner]:
+    """The planner class of ``type_name``: a registered built-in type, else a user planner
+    (an entry point, or ``"package.module:Class"``) loaded by :func:`load_planner_type`."""
+    if type_name not in _REGISTRY:  # user planners: entry points or "package.module:Class"
+        return load_planner_type(type_name, source)
+    return _REGISTRY[type_name]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -115,12 +151,17 @@ def _load_entry_point(name: str, source: str | None) -> Any:
     return _import_ref(ep.value, label, source), label
 
 
-def _check(obj: Any, label: str, source: str | None) -> type[Planner]:
+def _check(obj: Any, label: str, source: str | None) -> type[BasePlanner]:
     def bad(what: str) -> ConfigError:
         return ConfigError(f"{label}: {what}", field="type", source=source)
 
-    if not (isinstance(obj, type) and issubclass(obj, Planner)):
-        raise bad(f"{obj!r} is not a subclass of scc_opt.Planner")
+    if not (isinstance(obj, type) and issubclass(obj, BasePlanner)):
+        raise bad(
+            f"{obj!r} is not a subclass of scc_opt.Planner (one UAV) or of"
+            " scc_opt.planning.fleet.FleetPlanner (a fleet)"
+        )
+    if obj.plans_for not in PLANS_FOR:
+        raise bad(f"{obj.__qualname__}.plans_for must be one of {PLANS_FOR}, got {obj.plans_for!r}")
     if inspect.isabstract(obj):
         missing = ", ".join(sorted(getattr(obj, "__abstractmethods__", ()))) or "plan"
         raise bad(f"{obj.__qualname__} does not implement {missing}()")
@@ -136,7 +177,7 @@ def _check(obj: Any, label: str, source: str | None) -> type[Planner]:
     return obj
 
 
-def _guarded(cls: type[Planner], label: str) -> type[Planner]:
+def _guarded(cls: type[BasePlanner], label: str) -> type[BasePlanner]:
     """A subclass of ``cls`` whose option parsing and construction fail with ConfigError.
 
     Errors a plugin raises while validating its options or building itself are turned into
@@ -177,7 +218,7 @@ def _guarded(cls: type[Planner], label: str) -> type[Planner]:
     def plan(self, belief, step):
         try:
             out = cls.plan(self, belief, step)
-            if not isinstance(out, Plan):
+            if cls.plans_for == "uav" and not isinstance(out, Plan):
                 raise PlanningError(
                     f"at step {step}: plan() returned {type(out).__name__}, expected a Plan"
                 )
@@ -210,7 +251,7 @@ def _guarded(cls: type[Planner], label: str) -> type[Planner]:
     )
 
 
-def load_planner_type(type_name: str, source: str | None = None) -> type[Planner]:
+def load_planner_type(type_name: str, source: str | None = None) -> type[BasePlanner]:
     """Resolve a planner type that is not built in: an entry point or ``module:Class``.
 
     Parameters
@@ -223,7 +264,8 @@ def load_planner_type(type_name: str, source: str | None = None) -> type[Planner
     Returns
     -------
     type
-        A subclass of :class:`~scc_opt.Planner` (a thin subclass of the plugin's class
+        A subclass of :class:`~scc_opt.Planner` or of
+        :class:`~scc_opt.planning.fleet.FleetPlanner` (a thin subclass of the plugin's class
         that reports the plugin's errors as :class:`ConfigError`).
 
     Raises

@@ -67,6 +67,9 @@ __all__ = [
 ]
 
 #: The marker file of a results folder.
+#: The folder the outputs go to by default: ``results/<experiment>``, ``results/bench.json``.
+RESULTS_DIR = Path("results")
+
 MARKER = ".scc-opt-results.json"
 #: The folder of a results folder that holds its saved runs (``scc-opt report`` reads it).
 SAVED_RUNS = "saved-runs"
@@ -495,3 +498,34 @@ def write_output_file(path: str | os.PathLike, doc: dict, field: str = _FIELD) -
         _remove_dirs(created)
         raise ConfigError(f"cannot write {path}: {exc.strerror or exc}", field) from None
     return path
+
+
+def check_output_dir(out_dir: str | Path, force: bool = False) -> Path:
+    """Validate ``--out`` before any run; creates nothing.
+
+    Refused (:class:`ConfigError`, field ``--out``): the current folder or one
+    of its parents, a symbolic link, an existing file, a folder the tool may not
+    write into (see :func:`scc_opt.core.files.inspect_output_dir`; ``force`` allows
+    a non-empty folder it does not own), and a location whose nearest existing
+    parent is not a writable folder.
+    """
+    out = as_path("--out", out_dir)
+    try:
+        res = out.resolve()
+    except (OSError, RuntimeError) as exc:
+        raise ConfigError(f"cannot resolve {out}: {exc}", field="--out") from None
+    cwd = Path.cwd().resolve()
+    if res == cwd or res in cwd.parents or res == Path(res.anchor):
+        raise ConfigError(
+            f"refusing to replace {res} (the current folder or one of its parents)",
+            field="--out",
+        )
+    inspect_output_dir(out, force)
+    parent = Path(os.path.abspath(out)).parent
+    while not os.path.lexists(parent):  # the nearest existing parent: created only at the end
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(f"cannot create {out}: {parent} is not a folder", field="--out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot write in {parent}: permission denied", field="--out")
+    return out

@@ -22,18 +22,20 @@ libraries. A saved run is reused only when both match.
 
 from __future__ import annotations
 
-import dataclasses
+import ast
 import hashlib
 import json
 import os
 import re
 import shutil
+from importlib import metadata
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from ..core.errors import ConfigError
+from ..core.jsonable import to_jsonable
+from ..planning.registry import plugin_source_files
 
 __all__ = [
     "MANIFEST",
@@ -69,60 +71,52 @@ def work_path(out: str | Path) -> Path:
 
 
 # -- fingerprints ---------------------------------------------------------------------------
-def _canon(o: Any) -> Any:
-    """A JSON-able canonical form: exact floats (hex), sorted keys, no file paths."""
-    if dataclasses.is_dataclass(o) and not isinstance(o, type):
-        return {
-            "__type__": type(o).__qualname__,
-            **{
-                f.name: _canon(getattr(o, f.name))
-                for f in dataclasses.fields(o)
-                if f.name != "source"  # where a config was read from is not what it says
-            },
-        }
-    if isinstance(o, dict):
-        return {str(k): _canon(v) for k, v in sorted(o.items(), key=lambda kv: str(kv[0]))}
-    if isinstance(o, list | tuple):
-        return [_canon(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return {"__array__": o.dtype.str, "shape": list(o.shape), "data": _canon(o.tolist())}
-    if isinstance(o, bool | np.bool_):
-        return bool(o)
-    if isinstance(o, int | np.integer):
-        return int(o)
-    if isinstance(o, float | np.floating):
-        return float(o).hex()
-    if o is None or isinstance(o, str):
-        return o
-    return repr(o)
-
-
 def experiment_hash(exp) -> str:
     """SHA-256 of the resolved experiment: rows (planner specs, scenarios), seeds, steps...
 
     The file paths the configs were read from are left out: the same experiment read from
     another folder has the same hash.
     """
-    text = json.dumps(_canon(exp), sort_keys=True, separators=(",", ":"))
+    text = json.dumps(to_jsonable(exp, "canonical"), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _code_digest(source: bytes, name: str) -> bytes:
+    """What of a module's source can change numbers: its syntax tree without docstrings
+    (comments are not in the tree), dumped as text; the raw bytes if it does not parse."""
+    try:
+        tree = ast.parse(source, filename=name)
+    except (SyntaxError, ValueError):
+        return source
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree, include_attributes=False).encode()
 
 
 def code_hash(planner_types: list[str] = ()) -> str:
     """SHA-256 of the code that computes the runs.
 
-    Covers every ``.py`` file of this package, the source files of the plugin planner
-    classes among ``planner_types``, and the versions of numpy, scipy, cvxpy and clarabel.
+    Covers the code of every ``.py`` module of this package and of the source files of the
+    plugin planner classes among ``planner_types`` (their syntax trees without docstrings
+    or comments: editing a docstring keeps the saved runs), and the versions of numpy,
+    scipy, cvxpy and clarabel.
     """
-    from importlib import metadata
-
-    from .plugins import plugin_source_files
-
     h = hashlib.sha256()
-    pkg = Path(__file__).resolve().parent
+    pkg = Path(__file__).resolve().parents[1]  # scc_opt/ (this file is scc_opt/runner/)
     for f in sorted(pkg.rglob("*.py")):
-        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+        rel = f.relative_to(pkg).as_posix()
+        h.update(rel.encode() + b"\0" + _code_digest(f.read_bytes(), rel) + b"\0")
     for f in plugin_source_files(list(planner_types)):
-        h.update(Path(f).name.encode() + b"\0" + Path(f).read_bytes() + b"\0")
+        name = Path(f).name
+        h.update(name.encode() + b"\0" + _code_digest(Path(f).read_bytes(), name) + b"\0")
     for dist in ("numpy", "scipy", "cvxpy", "clarabel"):
         try:
             h.update(f"{dist}=={metadata.version(dist)}\0".encode())
@@ -132,23 +126,9 @@ def code_hash(planner_types: list[str] = ()) -> str:
 
 
 # -- one run <-> JSON -------------------------------------------------------------------------
-def _plain(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {str(k): _plain(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_plain(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    return o
-
-
 def encode_result(result: dict) -> dict:
     """A run's result as plain JSON types (floats are written exactly by ``json``)."""
-    return _plain(result)
+    return to_jsonable(result)
 
 
 def decode_result(doc: dict) -> dict:
