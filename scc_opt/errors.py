@@ -5,12 +5,14 @@ Every error a user can cause with a bad config or a bad argument is a
 says what was expected. The CLI prints it on one line and exits with code 2.
 A closed-loop run that meets a non-finite value or an invalid plan stops with
 a :class:`SimulationError` (a :class:`ConfigError`: the model or the planner
-options given were outside what the planner can handle).
+options given were outside what the planner can handle). A worker process of the
+local executor that dies (or exits) during a run stops it with a :class:`WorkerError`
+(a :class:`ConfigError` too: exit code 2, nothing is written).
 """
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "PlanningError", "SimulationError"]
+__all__ = ["ConfigError", "PlanningError", "SimulationError", "WorkerError"]
 
 
 class ConfigError(ValueError):
@@ -83,3 +85,9 @@ class SimulationError(ConfigError):
     def located(self, source: str) -> ConfigError:
         """A simulation error is about a run, not a file: returned unchanged."""
         return self
+
+
+class WorkerError(ConfigError):
+    """A worker process of the local executor died (it exited, or was killed by a signal)
+    or left its run with ``SystemExit``, while computing a run; the message says how and
+    which run (row, seed, planner) it was computing."""

@@ -16,9 +16,11 @@ them in row/seed order.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
+import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -26,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, WorkerError
 from .model import Scenario
 from .planning.config import PlannerSpec
 from .simulation import simulate
@@ -188,14 +190,241 @@ class Executor:
         raise NotImplementedError
 
 
-def _init_worker() -> None:
+#: How long the local pool waits for worker processes to exit (after a shutdown request,
+#: SIGTERM or SIGKILL) and for the pool's own thread to notice a dead worker, in seconds.
+#: Bounds on the clean-up only: what a run returns or raises does not depend on them.
+_EXIT_GRACE_S = 5.0
+#: How often the parent checks its worker processes while it waits for results, in seconds.
+_POLL_S = 0.5
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """SIGINT blocked in this thread for the block: a Ctrl-C meanwhile is delivered at its end.
+
+    A process spawned meanwhile starts with SIGINT blocked (the signal mask is inherited),
+    so a Ctrl-C sent to the whole process group while its interpreter starts cannot raise
+    ``KeyboardInterrupt`` there (the worker's initializer ignores SIGINT, then unblocks it).
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+# in a worker process: (board, slot); the board holds (pid, row, seed) per worker, row -1
+# while the worker computes nothing, so that the parent can name the run a dead worker had
+_BOARD: tuple[Any, int] | None = None
+
+
+def _init_worker(board=None, slots=None) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C is handled by the parent, which terminates the pool
+    # Ctrl-C is handled by the parent, which stops the workers
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):  # started blocked (see _sigint_held)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    if board is not None:
+        global _BOARD
+        with slots.get_lock():
+            slot = slots.value
+            slots.value += 1
+        board[3 * slot : 3 * slot + 3] = [os.getpid(), -1, -1]
+        _BOARD = (board, slot)
+
+
+def _run_name(spec: RunSpec) -> str:
+    name = getattr(spec.planner, "name", None)
+    return f"run (row {spec.row}, seed {spec.seed})" + (f" of planner '{name}'" if name else "")
+
+
+def _execute_in_worker(spec: RunSpec) -> dict:
+    """:func:`execute` in a worker process; a ``SystemExit`` (or another exception that is
+    not an ``Exception``) becomes a :class:`WorkerError` instead of reaching the parent."""
+    board, slot = _BOARD if _BOARD is not None else (None, 0)
+    if board is not None:
+        board[3 * slot + 2] = spec.seed
+        board[3 * slot + 1] = spec.row
+    try:
+        return execute(spec)
+    except Exception:
+        raise
+    except BaseException as exc:
+        raise WorkerError(
+            f"a worker process exited ({type(exc).__name__}: {exc}) while computing"
+            f" {_run_name(spec)}; no results written"
+        ) from None
+    finally:
+        if board is not None:
+            board[3 * slot + 1] = -1
+
+
+def _how_it_ended(exitcode: int) -> str:
+    if exitcode < 0:
+        try:
+            return f"killed by signal {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit code {exitcode}"
+
+
+class _WorkerPool:
+    """A ``ProcessPoolExecutor`` of spawned workers whose clean-up never waits on a worker.
+
+    :meth:`results` yields the results as they complete and raises a run's own exception;
+    a worker that dies becomes a :class:`WorkerError` naming the run it was computing.
+    :meth:`stop` cancels what is pending, stops the workers (SIGTERM, then SIGKILL) and the
+    pool's thread, each wait bounded.
+    """
+
+    def __init__(self, workers: int, specs: list[RunSpec]):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")
+        self.specs = {s.task: s for s in specs}
+        self.board = ctx.Array("q", [0, -1, -1] * workers, lock=False)
+        slots = ctx.Value("i", 0)
+        self.pool = ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_init_worker, initargs=(self.board, slots)
+        )
+        self.futures: dict = {}
+        self.processes: list = []
+        self.manager = self.result_queue = None
+        self.signalled: set[int] = set()  # workers this parent had to terminate or kill
+        self.stopped = False
+
+    def start(self) -> None:
+        """Submit every run; the workers are spawned here, with SIGINT blocked."""
+        with _sigint_held():
+            try:
+                for spec in self.specs.values():
+                    self.futures[self.pool.submit(_execute_in_worker, spec)] = spec
+            finally:  # the processes spawned so far (all: no worker is started later)
+                self.processes = list((getattr(self.pool, "_processes", None) or {}).values())
+                self.manager = getattr(self.pool, "_executor_manager_thread", None)
+                self.result_queue = getattr(self.pool, "_result_queue", None)
+
+    def _dead(self) -> list:
+        import multiprocessing.connection as mpc
+
+        ready = set(mpc.wait([p.sentinel for p in self.processes], timeout=0))
+        return [p for p in self.processes if p.sentinel in ready]
+
+    def results(self) -> Iterator[dict]:
+        import queue
+        from concurrent.futures.process import BrokenProcessPool
+
+        arrived: queue.SimpleQueue = queue.SimpleQueue()  # futures, as they complete
+        for fut in self.futures:
+            fut.add_done_callback(arrived.put)
+        left = len(self.futures)
+        dead_since = None
+        while left:
+            try:
+                fut = arrived.get(timeout=_POLL_S)
+            except queue.Empty:
+                if self._dead():
+                    # the pool's thread reports a dead worker at once; it cannot when the
+                    # worker died writing a result (it waits for the rest): give up then
+                    dead_since = time.monotonic() if dead_since is None else dead_since
+                    if time.monotonic() - dead_since > _EXIT_GRACE_S:
+                        raise self.died(None) from None
+                continue
+            left -= 1
+            try:
+                result = fut.result()
+            except BrokenProcessPool as exc:
+                raise self.died(exc) from None
+            yield result
+
+    def died(self, exc) -> WorkerError:
+        """The error for a broken pool: which worker died, how, and what it was computing."""
+        first = self._dead()  # the worker that died (and maybe some the pool stopped since)
+        self.stop(graceful=False)  # every worker has exited now: the exit codes are known
+        dead = [p for p in first if p.exitcode is not None and p.pid not in self.signalled]
+        # once a worker died, the pool terminates (SIGTERM) the others
+        own = [p for p in dead if p.exitcode != -signal.SIGTERM]
+        # the traceback (in quotes) of what broke the pool, if it was not a dead worker
+        cause = [
+            line.strip()
+            for line in str(getattr(exc, "__cause__", None) or "").splitlines()
+            if line.strip() not in ("", "'''")
+        ]
+        if not own and cause:  # the pool could not read what a worker sent back
+            return WorkerError(
+                f"a run's result could not be read from its worker process ({cause[-1]});"
+                " no results written"
+            )
+        own = own or dead
+        if not own:  # pragma: no cover - a broken pool has a dead worker
+            return WorkerError(f"the worker processes stopped ({exc}); no results written")
+        board = list(self.board)
+        doing = {board[i]: (board[i + 1], board[i + 2]) for i in range(0, len(board), 3)}
+        spec_of = {p.pid: self.specs.get(doing.get(p.pid, (-1, -1))) for p in own}
+        # the first run in row/seed order among those the dead workers were computing
+        p = min(own, key=lambda p: (spec_of[p.pid] is None, getattr(spec_of[p.pid], "task", ())))
+        spec = spec_of[p.pid]
+        if spec is not None:
+            where = f"while computing {_run_name(spec)}"
+        else:
+            where = "between runs" if p.pid in doing else "while starting"
+        more = f" ({len(own) - 1} more worker(s) died too)" if len(own) > 1 else ""
+        how = _how_it_ended(p.exitcode)
+        return WorkerError(f"a worker process died ({how}) {where}{more}; no results written")
+
+    def stop(self, graceful: bool) -> None:
+        """Cancel the pending runs and stop the workers and the pool's thread (bounded waits).
+
+        ``graceful``: the workers are idle (every result is in): they are asked to exit
+        first. Otherwise (an error, Ctrl-C, an abandoned iterator) they are terminated.
+        """
+        if self.stopped:
+            return
+        with _sigint_held():  # a second Ctrl-C waits until the workers are gone
+            self.stopped = True
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            dead = self._dead()
+            alive = [p for p in self.processes if p not in dead]
+            if graceful:
+                alive = self._wait_exit(alive)
+            for how in ("terminate", "kill"):
+                for p in alive:
+                    self.signalled.add(p.pid)
+                    getattr(p, how)()
+                alive = self._wait_exit(alive)
+            manager = self.manager
+            if manager is not None:
+                manager.join(_POLL_S)
+                writer = getattr(self.result_queue, "_writer", None)
+                if manager.is_alive() and not alive and writer is not None:
+                    # it waits for the rest of a result a dead worker began to write: this
+                    # process holds the last open end of that pipe
+                    writer.close()
+                manager.join(_EXIT_GRACE_S)
+
+    def _wait_exit(self, procs: list) -> list:
+        """Wait (at most :data:`_EXIT_GRACE_S`) for ``procs`` to exit; those still alive."""
+        import multiprocessing.connection as mpc
+
+        deadline = time.monotonic() + _EXIT_GRACE_S
+        alive = list(procs)
+        while alive and (left := deadline - time.monotonic()) > 0:
+            ready = set(mpc.wait([p.sentinel for p in alive], timeout=left))
+            alive = [p for p in alive if p.sentinel not in ready]
+        return alive
 
 
 class LocalExecutor(Executor):
-    """This process (``workers=1``) or a pool of ``workers`` spawned worker processes."""
+    """This process (``workers=1``) or a pool of ``workers`` spawned worker processes.
+
+    In a pool, a run that raises stops the sweep with its exception; a worker process that
+    dies (``os._exit``, a signal, ``SystemExit``) stops it with a :class:`WorkerError`.
+    Either way, and on Ctrl-C, the workers are stopped before the error propagates.
+    """
 
     name = "local"
 
@@ -213,17 +442,14 @@ class LocalExecutor(Executor):
             for spec in specs:
                 yield execute(spec, planners)
             return
-        import multiprocessing as mp
-
-        pool = mp.get_context("spawn").Pool(self.workers, initializer=_init_worker)
+        pool = _WorkerPool(self.workers, specs)
+        complete = False
         try:
-            yield from pool.imap_unordered(execute, specs)
-            pool.close()
-        except BaseException:
-            pool.terminate()  # Ctrl-C, a failed run or an abandoned iterator: stop the workers
-            raise
+            pool.start()
+            yield from pool.results()
+            complete = True
         finally:
-            pool.join()
+            pool.stop(graceful=complete)
 
 
 def _dask():
@@ -388,10 +614,12 @@ def run_specs(
     order), e.g. to save it or to show progress.
     """
     out: dict[tuple[int, int], dict] = {}
-    for result in executor.map_unordered(specs):
-        out[(result["row"], result["seed"])] = result
-        if on_result is not None:
-            on_result(result)
+    # closed at once if on_result raises: the executor's workers are stopped first
+    with contextlib.closing(executor.map_unordered(specs)) as results:
+        for result in results:
+            out[(result["row"], result["seed"])] = result
+            if on_result is not None:
+                on_result(result)
     missing = [s.task for s in specs if s.task not in out]
     if missing:  # pragma: no cover - an executor that lost runs is a bug
         raise RuntimeError(f"the {executor.name} executor returned no result for {missing}")
