@@ -24,14 +24,15 @@ import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from .errors import ConfigError, WorkerError
-from .model import Scenario
-from .planning.config import PlannerSpec
-from .simulation import simulate
+
+if TYPE_CHECKING:  # a worker process imports this module: the numerical stack comes with
+    import numpy as np  # the specs it is sent (it starts fast), not with this module
+
+    from .model import Scenario
+    from .planning.config import PlannerSpec
 
 __all__ = [
     "RunSpec",
@@ -127,6 +128,10 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         from .fleet_simulation import fleet_result
 
         return fleet_result(spec, planner)
+    import numpy as np
+
+    from .simulation import simulate
+
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
     out = run_numbers(spec, run)
     if spec.scenario.sensing.varying:
@@ -150,6 +155,8 @@ SNR_ZONES = (("low", -math.inf, -3.0), ("nominal", -3.0, 3.0), ("high", 3.0, mat
 
 def snr_zones(snr: np.ndarray, k: np.ndarray, nominal: float) -> dict:
     """Steps and the sum of ``k`` in each of :data:`SNR_ZONES` (``snr``, ``k``: (T,))."""
+    import numpy as np
+
     rel_db = 10.0 * np.log10(np.asarray(snr, float) / nominal)
     out = {}
     for name, lo, hi in SNR_ZONES:
@@ -162,6 +169,8 @@ def run_numbers(spec: RunSpec, run) -> dict:
     """The numbers every run result has (a :class:`~scc_opt.simulation.Run` or a fleet run):
     ``row``, ``seed``, the three costs, ``mean_subcarriers``, the time arrays,
     ``status_counts``, ``gap_max`` and ``nodes_mean``."""
+    import numpy as np
+
     return {
         "row": spec.row,
         "seed": spec.seed,
