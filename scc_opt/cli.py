@@ -29,6 +29,7 @@ output.
 from __future__ import annotations
 
 import argparse
+import shlex
 import signal
 import sys
 import time
@@ -79,6 +80,7 @@ def _cmd_run(args) -> int:
         experiment_arg=args.experiment,
         seeds=args.seeds,
         steps=args.steps,
+        resume_command=_resume_command(args, out),
     )
     n_runs = len(exp.rows) * len(exp.seeds)
     if not args.quiet:
@@ -106,11 +108,36 @@ def _cmd_run(args) -> int:
     except ConfigError:
         session.abandon()
         raise
+    except KeyboardInterrupt:
+        session.tell_kept()  # every run is saved: --resume only writes the results
+        raise
     session.finish()
     if not args.quiet:
         print(f"scc-opt: wrote {out}/ in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     _print_table(summary)
     return 0
+
+
+def _resume_command(args, out: Path) -> str:
+    """The ``scc-opt run`` command of ``args`` into ``out``, with ``--resume``."""
+    words = ["scc-opt", "run", args.experiment, "--out", str(out)]
+    for opt, value in (
+        ("--seeds", args.seeds),
+        ("--steps", args.steps),
+        ("--workers", args.workers if args.workers != 1 else None),
+        ("--executor", args.executor),
+        ("--scheduler", args.scheduler),
+    ):
+        if value is not None:
+            words += [opt, str(value)]
+    for flag, given in (
+        ("--force", args.force),
+        ("--no-figures", args.no_figures),
+        ("--quiet", args.quiet),
+    ):
+        if given:
+            words.append(flag)
+    return shlex.join([*words, "--resume"])
 
 
 def _cmd_report(args) -> int:

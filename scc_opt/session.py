@@ -53,10 +53,13 @@ class RunSession:
     :func:`~scc_opt.report.write_outputs` as its ``extra`` hook, and call :meth:`finish`.
     """
 
-    def __init__(self, exp, out, executor, store, saved, manifest, quiet, note):
+    def __init__(
+        self, exp, out, executor, store, saved, manifest, quiet, note, resume_command=None
+    ):
         self.exp, self.out, self.executor, self.store = exp, Path(out), executor, store
         self.saved, self.manifest, self.quiet, self.note = saved, manifest, quiet, note
         self.hash = manifest["experiment_hash"]
+        self.resume_command = resume_command
 
     @classmethod
     def open(
@@ -72,6 +75,7 @@ class RunSession:
         experiment_arg: str | None = None,
         seeds: int | None = None,
         steps: int | None = None,
+        resume_command: str | None = None,
     ) -> RunSession:
         """Check the run's options and saved runs; nothing is written here.
 
@@ -89,6 +93,8 @@ class RunSession:
             No progress and no status lines.
         experiment_arg, seeds, steps
             How the experiment was loaded (recorded, so that ``scc-opt report`` can reload it).
+        resume_command : str, optional
+            The command that resumes this run, shown when it stops leaving saved runs.
 
         Raises
         ------
@@ -137,7 +143,7 @@ class RunSession:
             )
         if isinstance(runner, DaskExecutor):
             runner.connect()  # an unreachable scheduler fails now, before anything is written
-        return cls(exp, out, runner, store, saved, manifest, quiet, note)
+        return cls(exp, out, runner, store, saved, manifest, quiet, note, resume_command)
 
     def describe(self) -> str:
         """The executor, for the status line."""
@@ -176,15 +182,27 @@ class RunSession:
             elif n == 0:
                 self.abandon()  # nothing to resume
             else:
-                self._say(
-                    f"{n} of {total} runs are saved in {self.store.path}; run the same command"
-                    " with --resume to compute only the missing ones"
-                )
+                self.tell_kept()
             raise
         finally:
             progress.close()
             if isinstance(self.executor, DaskExecutor):
                 self.executor.close()
+
+    def tell_kept(self) -> None:
+        """Name the work folder a stopped run leaves, its saved runs and the command that
+        resumes the run (also with ``quiet``: it says what is left on disk)."""
+        n, total = len(self.store.run_files()), self.manifest["tasks"]
+        if not n:
+            return
+        how = self.resume_command or "the same command with --resume"
+        if n < total:
+            what = f"{n} of {total} runs are saved in {self.store.path}/; to compute only the"
+            what += f" missing ones, run: {how}"
+        else:
+            what = f"all {n} runs are saved in {self.store.path}/; to write the results"
+            what += f" without computing them again, run: {how}"
+        print(f"scc-opt: {what}", file=sys.stderr)
 
     def _saved_files(self):
         return [self.store._file(r, s) for r, s in self.saved]
