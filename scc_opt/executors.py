@@ -308,10 +308,14 @@ class _WorkerPool:
 
     def start(self) -> None:
         """Submit every run; the workers are spawned here, with SIGINT blocked."""
+        from concurrent.futures.process import BrokenProcessPool
+
         with _sigint_held():
             try:
                 for spec in self.specs.values():
                     self.futures[self.pool.submit(_execute_in_worker, spec)] = spec
+            except BrokenProcessPool:
+                pass  # a worker died already: the runs submitted say so (see results)
             finally:  # the processes spawned so far (all: no worker is started later)
                 self.processes = list((getattr(self.pool, "_processes", None) or {}).values())
                 self.manager = getattr(self.pool, "_executor_manager_thread", None)
