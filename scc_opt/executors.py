@@ -236,6 +236,7 @@ def _init_worker(board=None, slots=None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):  # started blocked (see _sigint_held)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    _exit_with_parent()
     if board is not None:
         global _BOARD
         with slots.get_lock():
@@ -243,6 +244,24 @@ def _init_worker(board=None, slots=None) -> None:
             slots.value += 1
         board[3 * slot : 3 * slot + 3] = [os.getpid(), -1, -1]
         _BOARD = (board, slot)
+
+
+def _exit_with_parent() -> None:
+    """In a worker process: exit as soon as the parent is gone (say, killed with SIGKILL,
+    which leaves it no time to stop its workers) instead of computing on, orphaned."""
+    import multiprocessing as mp
+    import multiprocessing.connection as mpc
+    import threading
+
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:  # pragma: no cover - not a spawned child
+        return
+
+    def watch() -> None:
+        mpc.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="scc-opt-parent-watch", daemon=True).start()
 
 
 def _run_name(spec: RunSpec) -> str:
