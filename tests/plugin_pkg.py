@@ -5,6 +5,8 @@ public API) with its inputs scaled by ``gain``; it can append a line per run to 
 (to count the runs a process computed), sleep per step (environment ``ECHO_SLEEP_S``, which
 does not enter the experiment's fingerprint) and kill its process once on its first call
 (``die_marker``: ``os._exit`` unless the marker file exists, which it creates first).
+``misbehave`` breaks it at step 2 (or in ``reset``), for the tests of the guards; its
+``"os-exit"`` and ``"sigkill"`` end the process (run them in worker processes only).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ SOURCE = textwrap.dedent(
     """A user's planner package (written by the scc_opt tests)."""
 
     import os
+    import signal
     import time
     from dataclasses import dataclass
 
@@ -72,6 +75,10 @@ SOURCE = textwrap.dedent(
                 raise SystemExit(0)
             if bad == "returns-none":
                 return None
+            if bad == "os-exit":
+                os._exit(3)
+            if bad == "sigkill":
+                os.kill(os.getpid(), signal.SIGKILL)
             k_next = {"k-float": 3.5, "k-bool": True, "k-nan": float("nan")}.get(bad, p.k_next)
             u = np.zeros(3) if bad == "u3" else p.u * g
             k_seq = p.k_sequence + 1 if bad == "k-mismatch" else p.k_sequence

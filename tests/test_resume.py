@@ -3,6 +3,7 @@
 import io
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -124,6 +125,42 @@ def test_ctrl_c_then_resume_gives_the_same_summary(tmp_path, monkeypatch, capsys
     ref = tmp_path / "ref"
     assert run_cli("run", exp, "--out", ref, "--no-figures") == 0
     assert _summary(out) == _summary(ref) and _csv(out) == _csv(ref)
+
+
+def test_ctrl_c_names_the_work_folder_and_the_command_that_resumes(tmp_path, monkeypatch, capsys):
+    exp = _interrupted_smoke(tmp_path, monkeypatch, 3)
+    out, work = tmp_path / "out", tmp_path / ".out.work"
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    command = f"scc-opt run {exp} --out {out} --no-figures --resume"
+    assert err[-2] == (
+        f"scc-opt: 3 of 8 runs are saved in {work}/; to compute only the missing ones,"
+        f" run: {command}"
+    ), err
+    assert err[-1] == "scc-opt: interrupted; no results written"
+    # that command, as printed, resumes the run
+    words = shlex.split(command)
+    assert run_cli(*words[1:]) == 0 and not work.exists()
+    assert f"resuming: 3 of 8 runs saved in {work}" in capsys.readouterr().err
+
+    # Ctrl-C while the results are written: every run is saved, nothing is computed again
+    import scc_opt.executors as executors
+    import scc_opt.report as report
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_outputs", interrupted)
+    again = tmp_path / "again"
+    assert run_cli("run", exp, "--out", again, "--quiet") == 130
+    err = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert err[-2] == (
+        f"scc-opt: all 8 runs are saved in {tmp_path / '.again.work'}/; to write the results"
+        f" without computing them again, run: scc-opt run {exp} --out {again} --quiet --resume"
+    ), err
+    monkeypatch.undo()
+    monkeypatch.setattr(executors, "execute", lambda *a: pytest.fail("nothing to compute"))
+    assert run_cli("run", exp, "--out", again, "--quiet", "--resume") == 0
+    assert _summary(again) == _summary(out)
 
 
 @pytest.mark.parametrize("change", ["experiment", "planner option", "code version"])
