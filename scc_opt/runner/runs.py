@@ -1,76 +1,22 @@
-"""One (row, seed) run of an experiment: its spec, and the numbers it returns.
+"""One (row, seed) run of an experiment -> the numbers it returns.
 
-Every run is shipped to a worker as a small picklable :class:`RunSpec` (the row's planner
-spec and scenario or fleet, the seed, the number of steps) and returns a plain dict of
-numbers (:func:`execute`). A run depends on its spec only, so every executor
-(:mod:`.executors`) gives the same numbers.
+:func:`execute` computes a :class:`~.runspec.RunSpec` (the row's planner spec and scenario
+or fleet, the seed, the number of steps) and returns a plain dict of numbers. A run depends
+on its spec only, so every executor (:mod:`.executors`) gives the same numbers.
 """
 
 from __future__ import annotations
 
 import math
-import uuid
-from collections.abc import Iterable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..model import Fleet, Scenario
-from ..planning.specs import PlannerSpec
+from ..model import Fleet
 from ..simulation import simulate, simulate_fleet
+from .runspec import RunSpec
 
-__all__ = ["RunSpec", "make_specs", "execute", "snr_zones", "SNR_ZONES"]
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One (row, seed) run of an experiment: everything a worker needs to compute it.
-
-    Attributes
-    ----------
-    batch : str
-        Identifies the experiment run the spec belongs to (a worker builds a row's planner
-        once per batch and reuses it for that row's seeds).
-    row, seed : int
-        The row index in ``Experiment.rows`` and the seed.
-    steps : int
-        Closed-loop steps.
-    keep_trace : bool
-        Also return the state, subcarrier and cumulative cost traces (for the figures).
-    planner : PlannerSpec
-        The row's planner.
-    scenario : Scenario
-        The row's scenario.
-    """
-
-    batch: str
-    row: int
-    seed: int
-    steps: int
-    keep_trace: bool
-    planner: PlannerSpec
-    scenario: Scenario
-
-    @property
-    def task(self) -> tuple[int, int]:
-        """``(row, seed)``."""
-        return (self.row, self.seed)
-
-
-def make_specs(exp, tasks: Iterable[tuple[int, int]] | None = None) -> list[RunSpec]:
-    """The specs of an experiment's runs (all, or the ``(row, seed)`` pairs of ``tasks``).
-
-    The first seed of each row keeps its traces (the figures plot it).
-    """
-    batch = uuid.uuid4().hex
-    first = exp.seeds[0]
-    if tasks is None:
-        tasks = exp.tasks
-    return [
-        RunSpec(batch, i, s, exp.steps, s == first, exp.rows[i].planner, exp.rows[i].scenario)
-        for i, s in tasks
-    ]
+__all__ = ["execute", "snr_zones", "SNR_ZONES"]
 
 
 # planners built in this process: {(batch, row): planner}; cleared when a new batch comes
