@@ -12,8 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from ..model import Fleet
-from ..simulation import simulate, simulate_fleet
 from .runspec import RunSpec
 
 __all__ = ["execute", "snr_zones", "SNR_ZONES"]
@@ -47,6 +45,11 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         if any(b != spec.batch for b, _ in cache):
             cache.clear()
         planner = cache[key] = spec.planner.build(spec.scenario)
+    # the loops are imported here, once the planner is built, deliberately: a worker process
+    # starts by importing this module, and the numerical stack comes with the first run
+    from ..model import Fleet
+    from ..simulation import simulate
+
     if isinstance(spec.scenario, Fleet):  # design.md, "Fleet"
         return fleet_result(spec, planner)
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
@@ -84,6 +87,8 @@ def fleet_result(spec: RunSpec, planner) -> dict:
     """One experiment run of a fleet as a plain dict (the keys of
     :func:`execute`, plus ``per_uav``: ``names``, ``control``,
     ``sensing``, ``mean_k``, each (M,)); with ``keep_trace`` the trace arrays are (T, M)."""
+    from ..simulation import simulate_fleet  # lazy, as in execute
+
     fleet = spec.scenario
     run = simulate_fleet(fleet, planner, spec.seed, spec.steps)
     out = {"row": spec.row, "seed": spec.seed, **run.numbers()}
