@@ -1,4 +1,4 @@
-r"""Inference = variational free-energy minimisation (paper Sec. 4.1).
+r"""Inference = variational free-energy minimisation (paper Sec. 4.1; design.md, "Inference").
 
 For a linear-Gaussian model the VFE minimiser over Gaussian ``q`` is the Kalman
 posterior. All functions are pure and work on 1-D / 2-D numpy arrays with fixed
@@ -11,8 +11,9 @@ shapes: means ``(4,)``, covariances ``(4, 4)``, measurements ``(2,)``.
     W = (W^{-,-1} + C^\top R^{-1} C)^{-1}, \qquad
     m = W (C^\top R^{-1} y + W^{-,-1} m^-).
 
-The update is computed in Joseph form (numerically equal to the information
-form above, and keeps ``W`` symmetric positive definite).
+The equations themselves (:func:`predict`, :func:`update` in Joseph form, the selected-rows
+update) are computed in :mod:`scc_opt.core.gaussian`, which the model's own check of a
+scenario uses too; this module adds the validated :class:`Belief` and the free energies.
 """
 
 from __future__ import annotations
