@@ -3,8 +3,20 @@
 design.md, section "Inference". :class:`Belief` is the validated Gaussian posterior;
 :func:`predict` and :func:`update` are the filter's equations (computed in
 :mod:`scc_opt.core.gaussian`); :func:`free_energy` and :func:`gaussian_vfe` give the VFE.
+:mod:`.channel_map` learns the channel knowledge map (design.md, "Channel-map learning"):
+:class:`MapBelief`, its update (exported as :func:`update_map`) and the information gain.
 """
 
+from .channel_map import (
+    MapBelief,
+    expected_inverse_gain,
+    information_gain,
+    information_gain_grad,
+    map_grid,
+    position_xy,
+    reading_variance,
+)
+from .channel_map import update as update_map
 from .kalman import (
     Belief,
     free_energy,
@@ -29,4 +41,12 @@ __all__ = [
     "free_energy",
     "gaussian_vfe",
     "posterior_covariance",
+    "MapBelief",
+    "map_grid",
+    "position_xy",
+    "reading_variance",
+    "update_map",
+    "information_gain",
+    "information_gain_grad",
+    "expected_inverse_gain",
 ]
