@@ -367,3 +367,8 @@ def test_bad_readings_and_points(prior):
         update(prior, (10, 0), np.eye(2), float("inf"), 4)
     # a point outside by rounding only is clamped onto the edge
     assert prior.offset_mean([[50.0 + 1e-13, 20.0]])[0] == 0.0
+
+
+def test_direct_construction_is_refused():
+    with pytest.raises(ConfigError, match="field 'MapBelief'"):
+        MapBelief(X_NODES, Y_NODES, 1.0, 1.0, np.zeros(30), np.zeros(30))

@@ -130,6 +130,13 @@ class MapBelief:
     _rows: _Rows | None = field(default=None, repr=False)
     _m: int = field(default=0, repr=False)
 
+    def __post_init__(self):
+        if self._kx is None or self._ky is None:
+            raise ConfigError(
+                "build a MapBelief with MapBelief.prior, .from_channel_map or .on_grid",
+                "MapBelief",
+            )
+
     # -- construction ------------------------------------------------------------------
     @classmethod
     def prior(
