@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from scc_opt import Belief, ConfigError, Plan, Scenario, load_planner, load_scenario, simulate
 from scc_opt.bench import shipped_planner_names
 from scc_opt.errors import PlanningError, SimulationError
-from scc_opt.inference import measurement_update, predict, selected_rows
+from scc_opt.inference import measurement_update
 
 from .conftest import random_belief
 from .test_qp import BACKENDS, dense_qp, dense_solution
@@ -92,25 +92,51 @@ def test_extreme_mean_gives_finite_plan_or_planning_error(name):
 
 @pytest.mark.parametrize("name", ["aif-one-step", "fixed-k", "random-sensing"])
 def test_closed_form_on_a_covariance_it_cannot_invert_is_a_planning_error(name):
-    # the posterior one Kalman step from W0 = 1e49 I (an eigenvalue of -1e32 by cancellation;
-    # such a W0 is refused when a scenario is built) makes S_u singular in floating point
+    # a huge covariance whose S_u = A W A' + Q + Q_goal^-1 is exactly singular in floating
+    # point, whatever the BLAS kernel: W = c u u' with u = e_rho + e_psi (both positions,
+    # perfectly correlated) and c = 2^70. A's first two columns are unit vectors, so every
+    # product in A W A' is exact and gives W again; c absorbs Q + Q_goal^-1 (below half of its
+    # ulp), so S_u has two equal rows and no LU factorisation of it has a nonzero pivot.
+    # (Rank-deficient, so it is given as a trusted posterior, as the loop gives its own.)
     sc = Scenario.paper()
-    d = sc.dynamics
-    m_pred, W_pred = predict(sc.x0, 1e49 * np.eye(4), d.A, d.B, np.zeros(2), d.Q)
-    C = np.array(d.C)
-    m, W, _ = measurement_update(
-        m_pred, W_pred, C, selected_rows(C), np.diag(sc.sensing.R(32)), m_pred[:2]
-    )
-    assert np.linalg.eigvalsh(W).min() < 0
+    d, goal = sc.dynamics, sc.goal
+    u = np.array([1.0, 1.0, 0.0, 0.0])
+    W = 2.0**70 * np.outer(u, u)
+    S_u = d.A @ W @ d.A.T + (d.Q + np.linalg.inv(goal.Q_goal))
+    assert np.array_equal(S_u[0], S_u[1]) and np.array_equal(S_u[:2, :2], W[:2, :2])
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.inv(S_u)
     with pytest.raises(PlanningError, match=rf"planner '{name}' at step 1: .*\(numerical_error\)"):
-        load_planner(name, sc).plan(Belief.trusted(m, W), 1)
+        load_planner(name, sc).plan(Belief.trusted(sc.x0, W), 1)
 
 
-@pytest.mark.parametrize("scale", [1e20, 1e30, 1e49])
-def test_a_w0_whose_kalman_recursion_loses_definiteness_is_refused(scale):
-    with pytest.raises(ConfigError, match=r"field 'W0': the Kalman covariance .* at step \d+"):
-        Scenario.paper().replace(W0=[scale] * 4)
-    sc = Scenario.paper().replace(W0=[1e14] * 4)  # large, but every posterior keeps a factor
+def test_a_w0_whose_kalman_recursion_loses_definiteness_is_refused(monkeypatch):
+    # whether a huge W0 (1e20 I) loses definiteness, and at which step, depends on how the
+    # BLAS kernel rounds the cancellation; so the loss is made explicit: the loop's update
+    # (the scenario check's own), from its third call on, gives a posterior with an exactly
+    # negative variance, which no Cholesky factorisation accepts
+    real_update, calls = measurement_update, []
+
+    def loses_definiteness(*args):
+        m, W, F = real_update(*args)
+        calls.append(len(calls) + 1)
+        if calls[-1] >= 3:
+            W = W.copy()
+            W[3, 3] = -W[3, 3]
+        return m, W, F
+
+    sc = Scenario.paper()
+    with monkeypatch.context() as mp:
+        mp.setattr("scc_opt.inference.measurement_update", loses_definiteness)
+        with pytest.raises(
+            ConfigError, match=r"field 'W0': the Kalman covariance .* with k = 1 .* at step 3 "
+        ):
+            sc.replace(W0=[1e10] * 4)
+    assert calls == [1, 2, 3]
+    # a large W0 whose every posterior keeps a factor with a wide margin (the rounding errors
+    # of the cancellation, about 1e-6 at step 2, against a smallest eigenvalue of 2e-3;
+    # around 1e14 I they are of the eigenvalue's size) is accepted, and the loop runs
+    sc = sc.replace(W0=[1e10] * 4)
     run = simulate(sc, load_planner("ce-n10", sc), seed=0, steps=20)
     for t in range(run.covs.shape[0]):
         np.linalg.cholesky(run.covs[t])
