@@ -83,7 +83,8 @@ class CvxpyBackend:
         else:
             means = [E[t] + self.xd[t] for t in range(N)]
         Mu = cp.vstack(means) if d.efe else E + self.xd  # planned means (N, 4)
-        dU = cp.vstack([U[0] - self.u_prev, U[1:] - U[:-1]]) if N > 1 else U - self.u_prev[None, :]
+        du0 = U[:1] - self.u_prev[None, :]  # (1, NU): cvxpy 1.5's vstack refuses a 1-D row
+        dU = cp.vstack([du0, U[1:] - U[:-1]]) if N > 1 else du0
         for c in d.constraints:
             z = {"u": U, "du": dU, "x": Mu, "dx": Mu - self.xd}[c.on]
             cons += _rows(c, z @ c.coeff)
