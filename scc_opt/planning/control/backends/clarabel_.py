@@ -1,7 +1,7 @@
 """Clarabel on the sparse QP of :mod:`~scc_opt.planning.control.assembly`.
 
 The solver is set up once per run; each step only ``update()``\\ s the ``S_1^{-1}`` entries
-of ``P`` (``efe``), ``q`` and ``b``.
+of ``P`` (``efe``), ``q`` and ``b`` (Clarabel 0.9, without ``update()``, sets it up anew).
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ class ClarabelBackend:
         self.settings = clarabel_settings(problem.options.tol, problem.options.max_iter)
         self._clarabel = clarabel
         self._solver = None
+        # Clarabel 0.9's solver has no update(): there it is set up anew at every solve
+        self._updatable = hasattr(clarabel.DefaultSolver, "update")
 
     def reset(self) -> None:
         """Forget the solver (a new one is set up at the next solve)."""
@@ -50,7 +52,7 @@ class ClarabelBackend:
         qp = self.qp
         data = qp.fill(m, W, xd, u_prev)
         t0 = time.perf_counter()
-        if self._solver is None:
+        if self._solver is None or not self._updatable:
             self._solver = self._clarabel.DefaultSolver(
                 qp.P_matrix(qp.P_full(data.P_values)),
                 data.q,
