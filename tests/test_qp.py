@@ -3,6 +3,7 @@
 design.md, "The N-step control QP" and "Constraints".
 """
 
+import inspect
 import warnings
 
 import numpy as np
@@ -134,7 +135,10 @@ def test_cvxpy_problem_is_dpp(paper, objective):
     planner = make(paper, horizon=10, objective=objective, backend="cvxpy", **LIMITS)
     prob = planner.qp.problem
     assert prob.is_dpp()
-    assert prob.is_dpp("dcp", quad_form_dpp="qp")  # the rule cvxpy applies for Clarabel
+    # the rule cvxpy applies for Clarabel: quad_form in the QP sense where is_dpp takes that
+    # option (cvxpy 1.5's does not, and applies is_dpp() above to every solver)
+    if "quad_form_dpp" in inspect.signature(prob.is_dpp).parameters:
+        assert prob.is_dpp("dcp", quad_form_dpp="qp")
 
 
 @pytest.mark.parametrize("objective", ["efe", "certainty_equivalent"])
