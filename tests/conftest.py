@@ -9,6 +9,15 @@ def paper():
     return Scenario.paper()
 
 
+def default_sigint():
+    """``preexec_fn`` for a child sent Ctrl-C: it starts with SIGINT's default action, as from
+    a terminal, even where the test runner ignores SIGINT (a background job of a shell
+    without job control), which Python would keep, never raising KeyboardInterrupt."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def random_spd(rng: np.random.Generator, n: int, scale: float = 1.0, cond: float = 1e3):
     """A random SPD matrix with eigenvalues in [scale/cond, scale]."""
     Qm, _ = np.linalg.qr(rng.standard_normal((n, n)))

@@ -7,6 +7,8 @@ import pytest
 
 from scc_opt import cli
 
+from .conftest import default_sigint
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -398,6 +400,7 @@ def test_ctrl_c_with_workers_stops_them_and_writes_nothing(tmp_path):
         ],
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     first = p.stderr.readline()  # printed once the experiment is loaded, before the runs
     assert "paper-table" in first

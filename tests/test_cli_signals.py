@@ -11,6 +11,8 @@ import pytest
 
 import scc_opt
 
+from .conftest import default_sigint
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).with_name("scc-opt")
 
@@ -68,6 +70,7 @@ def test_ctrl_c_at_any_moment_exits_130_without_traceback(tmp_path, delay):
         stdout=subprocess.DEVNULL,
         text=True,
         cwd=ROOT,
+        preexec_fn=default_sigint,
     )
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
