@@ -29,6 +29,7 @@ __all__ = [
     "selected_rows",
     "selection_index",
     "measurement_update",
+    "innovation_nis",
     "posterior_covariance",
 ]
 
@@ -185,6 +186,18 @@ def update_selected(
     quad = (s22 * e1 * e1 + s11 * e2 * e2) / det + 2.0 * b * e1 * e2
     F = 0.5 * (quad + math.log(det) + 2 * LOG_2PI)
     return m, W, F
+
+
+def innovation_nis(m_pred, W_pred, C, r_var, y) -> float:
+    r"""The normalised innovation squared ``r' S^-1 r`` of a measurement ``y`` (d,), with
+    ``r = y - C m^-`` and ``S = C W^- C' + diag(r_var)`` (design.md, "Inference": the gate);
+    chi-square with ``d`` degrees of freedom when the filter is consistent. Raises
+    :class:`numpy.linalg.LinAlgError` when ``S`` is not positive definite."""
+    S = C @ W_pred @ C.T + np.diag([float(v) for v in r_var])
+    r = y - C @ m_pred
+    L = np.linalg.cholesky(0.5 * (S + S.T))
+    z = np.linalg.solve(L, r)
+    return float(z @ z)
 
 
 def posterior_covariance(W_pred: np.ndarray, C: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -39,6 +39,7 @@ __all__ = [
     "MAX_CONDITION",
     "SYMMETRY_RTOL",
     "MAX_K",
+    "MAX_OUTLIER_SCALE",
     "MAX_STEPS",
     "MAX_SEEDS",
     "MAX_SEED",
@@ -50,6 +51,7 @@ __all__ = [
     "MAX_PATH_BYTES",
     "as_positive",
     "as_finite",
+    "as_probability",
     "as_int",
     "as_vector",
     "as_pd_matrix",
@@ -71,6 +73,8 @@ MAX_MAGNITUDE = 1e50
 MIN_POSITIVE = 1e-50
 #: Largest magnitude of an integer that has no tighter limit (e.g. ``max_iter``).
 MAX_INT = 2**31 - 1
+#: Largest ``outlier_scale`` of the fault model (the standard deviation multiplier).
+MAX_OUTLIER_SCALE = 1e6
 #: Largest condition number of a positive-definite matrix (``Q``, ``W0``, ``Q_goal``, ...).
 MAX_CONDITION = 1e12
 #: Symmetry tolerance of matrices: ``|A - A'| <= SYMMETRY_RTOL * max|A|`` entrywise.
@@ -207,6 +211,15 @@ def as_positive(field: str, value, *, allow_zero: bool = False) -> float:
             f" (smaller values underflow), got {value!r}",
             field=field,
         )
+    return v
+
+
+def as_probability(field: str, value) -> float:
+    """A probability in ``[0, 1)`` (1 is refused: an event that always happens is no
+    fault model)."""
+    v = as_finite(field, value)
+    if not 0 <= v < 1:
+        raise ConfigError(f"expected a probability in [0, 1), got {value!r}", field=field)
     return v
 
 

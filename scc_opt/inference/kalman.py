@@ -25,6 +25,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.gaussian import (
     LOG_2PI,
+    innovation_nis,
     measurement_update,
     posterior_covariance,
     predict,
@@ -44,6 +45,7 @@ __all__ = [
     "selected_rows",
     "selection_index",
     "measurement_update",
+    "innovation_nis",
     "free_energy",
     "gaussian_vfe",
     "posterior_covariance",

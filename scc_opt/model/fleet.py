@@ -136,6 +136,20 @@ class Fleet:
                 reason = f"{exc.source}: {exc.reason}" if exc.source else exc.reason
                 raise ConfigError(reason, f"{where}.{exc.field or ''}".rstrip(".")) from None
             names.append(nm)
+        for i, sc in enumerate(uavs):  # the fault model and the gate are single-UAV only
+            sens = sc.sensing
+            for key, on in (
+                ("dropout_prob", sens.dropout_prob > 0),
+                ("outlier_prob", sens.outlier_prob > 0),
+                ("gate_prob", sc.gate_prob is not None),
+            ):
+                if on:
+                    where = key if key not in ov[i] else f"uav[{i}].{key}"
+                    raise ConfigError(
+                        "the fault model and the innovation gate are not supported by the"
+                        ' fleet loop (design.md, "Fleet"); leave it at its default',
+                        where,
+                    )
         s(self, "uav_overrides", ov)
         s(self, "uavs", tuple(uavs))
         s(self, "uav_names", tuple(names))

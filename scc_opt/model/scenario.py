@@ -36,6 +36,7 @@ from ..core.validation import (
     as_int,
     as_path,
     as_pd_matrix,
+    as_probability,
     as_str,
     as_vector,
     fmt_limit,
@@ -78,6 +79,11 @@ class Scenario:
         The initial belief mean is ``x0``.
     steps : int
         Closed-loop steps of a run (the paper: 628; at most ``MAX_STEPS`` = 10**6).
+    gate_prob : float, optional
+        The filter's innovation gate (design.md, "Inference"): a measurement whose
+        normalised innovation squared ``r' S^-1 r`` exceeds the chi-square quantile
+        ``chi2.ppf(gate_prob, 2)`` is rejected (predict only). ``None`` or 0 (the default):
+        no gate, every measurement is used. Otherwise in ``(0, 1)``.
 
     Raises
     ------
@@ -99,6 +105,7 @@ class Scenario:
     x0: np.ndarray = field(default_factory=lambda: np.array([100.0, 0.0, 5.0, 0.1]))
     W0: np.ndarray | None = None
     steps: int = 628
+    gate_prob: float | None = None
 
     def __post_init__(self):
         as_str("name", self.name, max_len=200)
@@ -116,6 +123,9 @@ class Scenario:
             W0 = self.dynamics.Q if self.W0 is None else self.W0
             _set(self, "W0", as_pd_matrix("W0", W0, NX))
             _set(self, "steps", as_int("steps", self.steps, minimum=1, maximum=MAX_STEPS))
+            if self.gate_prob is not None:
+                gate = as_probability("gate_prob", self.gate_prob)
+                _set(self, "gate_prob", gate if gate > 0 else None)  # 0: no gate
             self._check_numerics()
 
     def _check_numerics(self) -> None:
@@ -275,6 +285,9 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
     "ref_range": ("sensing", "ref_range"),
     "channel_map": ("sensing", "channel_map"),
     "aoa_scales_with_snr": ("sensing", "aoa_scales_with_snr"),
+    "dropout_prob": ("sensing", "dropout_prob"),
+    "outlier_prob": ("sensing", "outlier_prob"),
+    "outlier_scale": ("sensing", "outlier_scale"),
     "K": ("sensing", "K"),
     "bandwidth_hz": ("sensing", "bandwidth_hz"),
     "sigma_theta_deg": ("sensing", "sigma_theta_deg"),
@@ -289,6 +302,7 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
     "x0": (None, "x0"),
     "W0": (None, "W0"),
     "steps": (None, "steps"),
+    "gate_prob": (None, "gate_prob"),
     "name": (None, "name"),
 }
 

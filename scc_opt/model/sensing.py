@@ -11,12 +11,14 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.validation import (
     MAX_K,
+    MAX_OUTLIER_SCALE,
     as_bool,
     as_choice,
     as_finite,
     as_int,
     as_path,
     as_positive,
+    as_probability,
 )
 from ..core.validation import set_field as _set
 from .channel import CHANNELS, ChannelMap, load_channel_map, path_loss_gain
@@ -57,6 +59,16 @@ class SensingModel:
     aoa_scales_with_snr : bool
         If true the AOA variance scales as ``gamma_0 / gamma(x)`` too (default false: the
         paper's fixed 5 degrees).
+    dropout_prob : float
+        Fault model (design.md, "Simulation"): the probability in ``[0, 1)`` that an echo is
+        lost (no measurement; the subcarriers are still spent and ``J_s`` still paid).
+        Default 0.
+    outlier_prob : float
+        The probability in ``[0, 1)`` that a measurement is an outlier, drawn with
+        ``outlier_scale^2 R`` instead of ``R``. Default 0.
+    outlier_scale : float
+        The outliers' standard-deviation multiplier, in ``[1, MAX_OUTLIER_SCALE]`` (1e6).
+        Default 1.
 
     Notes
     -----
@@ -78,6 +90,9 @@ class SensingModel:
     ref_range: float = 100.0
     channel_map: Any = None
     aoa_scales_with_snr: bool = False
+    dropout_prob: float = 0.0
+    outlier_prob: float = 0.0
+    outlier_scale: float = 1.0
 
     def __post_init__(self):
         _set(self, "K", as_int("K", self.K, minimum=1, maximum=MAX_K))
@@ -95,6 +110,15 @@ class SensingModel:
             raise ConfigError(f"expected a range in [1e-3, 1e7] m, got {ref:g}", "ref_range")
         _set(self, "ref_range", ref)
         _set(self, "aoa_scales_with_snr", as_bool("aoa_scales_with_snr", self.aoa_scales_with_snr))
+        _set(self, "dropout_prob", as_probability("dropout_prob", self.dropout_prob))
+        _set(self, "outlier_prob", as_probability("outlier_prob", self.outlier_prob))
+        scale = as_finite("outlier_scale", self.outlier_scale)
+        if not 1 <= scale <= MAX_OUTLIER_SCALE:
+            raise ConfigError(
+                f"expected a number in [1, {MAX_OUTLIER_SCALE:g}], got {self.outlier_scale!r}",
+                "outlier_scale",
+            )
+        _set(self, "outlier_scale", scale)
         cmap = self.channel_map
         if cmap is not None and not isinstance(cmap, ChannelMap):
             try:
@@ -114,6 +138,12 @@ class SensingModel:
     def varying(self) -> bool:
         """True if the SNR depends on the position (any channel but ``"constant"``)."""
         return self.channel != "constant"
+
+    @property
+    def faulty(self) -> bool:
+        """True if the fault model can drop or corrupt a measurement (design.md,
+        "Simulation"); false with the defaults (no faults)."""
+        return self.dropout_prob > 0 or self.outlier_prob > 0
 
     # -- the channel -------------------------------------------------------------------
     def snr_at(self, x) -> np.ndarray | float:

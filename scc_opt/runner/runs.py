@@ -36,7 +36,8 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
     dict
         ``row``, ``seed``, ``control_cost``, ``sensing_cost``, ``total_cost``,
         ``mean_subcarriers``, ``plan_times``, ``solve_times``, ``status_counts``,
-        ``gap_max``, ``nodes_mean`` and, with ``keep_trace``, ``trace``.
+        ``gap_max``, ``nodes_mean``, ``fault_counts`` (``dropped``, ``outliers``, ``gated``;
+        only when one is non-zero) and, with ``keep_trace``, ``trace``.
     """
     cache = _PLANNERS if planners is None else planners
     key = (spec.batch, spec.row)
@@ -54,6 +55,9 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         return fleet_result(spec, planner)
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
     out = {"row": spec.row, "seed": spec.seed, **run.numbers()}
+    faults = run.fault_counts()
+    if faults is not None:  # design.md, "Simulation": only runs with a fault or a gated step
+        out["fault_counts"] = faults
     if spec.scenario.sensing.varying:
         out["snr_zones"] = snr_zones(run.snr, run.k, spec.scenario.sensing.snr)
     if spec.keep_trace:

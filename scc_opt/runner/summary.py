@@ -69,6 +69,11 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
                     "steps": n,
                     "mean_k": ksum / n if n else None,
                 }
+        faulty = [r["fault_counts"] for r in rs if "fault_counts" in r]
+        if faulty:  # steps dropped, corrupted and gated, summed over seeds
+            out["fault_counts"] = {
+                key: int(sum(f[key] for f in faulty)) for key in ("dropped", "outliers", "gated")
+            }
         if "per_uav" in rs[0]:  # a fleet: per-UAV means over seeds (design.md, "Fleet")
             out["per_uav"] = {
                 "names": list(rs[0]["per_uav"]["names"]),

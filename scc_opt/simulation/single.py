@@ -18,6 +18,15 @@ standard normals up front (scaled by ``chol(Q)``), the measurement stream all
 and the planner stream is handed to :meth:`Planner.reset`. Every planner run on
 seed ``s`` therefore meets the same disturbances (paired comparisons), and a
 run is reproducible bit for bit.
+
+Faults (design.md, "Simulation"): with ``dropout_prob`` or ``outlier_prob`` > 0 the fault
+stream, child 3 of the same ``SeedSequence(seed)`` (:func:`fault_stream`; the first three
+children are the streams above, unchanged), draws ``T x 2`` uniforms up front: step ``t``
+is dropped if ``u[t, 0] < dropout_prob`` (no measurement, ``y`` NaN, ``J_s`` still paid) and
+an outlier if it is not dropped and ``u[t, 1] < outlier_prob`` (its measurement noise
+``v`` is scaled by ``outlier_scale``). A lost or gated measurement (``gate_prob``) leaves
+the prediction as the posterior, with free energy 0. Without faults and gate the stream is
+never drawn and the loop is the one above.
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ from ..core.errors import ConfigError, SimulationError
 from ..core.validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 from ..inference import (
     Belief,
+    innovation_nis,
     measurement_update,
     predict,
     selected_rows,
@@ -41,7 +51,7 @@ from ..model import Scenario
 from ..planning.base import Planner
 from .record import RunRecord, batch_control_costs
 
-__all__ = ["Run", "simulate", "noise_streams"]
+__all__ = ["Run", "simulate", "noise_streams", "fault_stream", "fault_draws"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,14 +62,45 @@ class Run(RunRecord):
     Attributes
     ----------
     snr : (T,) the linear SNR ``gamma(x_{t+1})`` met by each measurement ``y_1..y_T``.
+    dropped : (T,) bool, the measurements lost (``dropout_prob``; ``y`` is NaN there).
+    outliers : (T,) bool, the measurements drawn with ``outlier_scale^2 R``.
+    gated : (T,) bool, the measurements the filter's gate rejected (``gate_prob``).
     """
 
     snr: np.ndarray
+    dropped: np.ndarray
+    outliers: np.ndarray
+    gated: np.ndarray
+
+    def fault_counts(self) -> dict[str, int] | None:
+        """``{"dropped", "outliers", "gated"}`` step counts, or None when all are 0."""
+        counts = {
+            "dropped": int(self.dropped.sum()),
+            "outliers": int(self.outliers.sum()),
+            "gated": int(self.gated.sum()),
+        }
+        return counts if any(counts.values()) else None
 
 
 def noise_streams(seed: int) -> tuple[np.random.Generator, ...]:
     """``(process, measurement, planner)`` generators of a seed (see module doc)."""
     return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+
+
+def fault_stream(seed: int) -> np.random.Generator:
+    """The fault model's generator of a seed: child 3 of ``SeedSequence(seed)``, apart from
+    the three of :func:`noise_streams` (see module doc)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
+
+
+def fault_draws(seed: int, steps: int, sensing) -> tuple[np.ndarray, np.ndarray]:
+    """``(dropped, outliers)``, bool (steps,), of a seed's fault stream for a
+    :class:`~scc_opt.model.SensingModel`'s ``dropout_prob`` and ``outlier_prob`` (see module
+    doc). The same uniforms serve every probability, so on one seed a larger probability
+    only adds faults."""
+    u = fault_stream(seed).random((steps, 2))
+    dropped = u[:, 0] < sensing.dropout_prob
+    return dropped, (u[:, 1] < sensing.outlier_prob) & ~dropped
 
 
 def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None = None) -> Run:
@@ -112,6 +153,17 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     w = g_proc.standard_normal((T, 4)) @ np.linalg.cholesky(Q).T  # w_t ~ N(0, Q)
     e = g_meas.standard_normal((T, 2))
     planner.reset(g_plan)
+    dropped, outliers, gated = np.zeros(T, bool), np.zeros(T, bool), np.zeros(T, bool)
+    gate = scenario.gate_prob
+    checked = sens.faulty or gate is not None  # False: the fault-free loop, unchanged
+    if sens.faulty:
+        dropped, outliers = fault_draws(seed, T, sens)
+        if outliers.any():  # v ~ N(0, outlier_scale^2 R): the same normals, scaled
+            e = e * np.where(outliers, sens.outlier_scale, 1.0)[:, None]
+    if gate is not None:
+        from scipy.stats import chi2  # only a gated run needs it
+
+        gate_nis = float(chi2.ppf(gate, C.shape[0]))  # the gate's threshold, once
 
     x = np.empty((T + 1, 4))
     means = np.empty((T + 1, 4))
@@ -189,7 +241,18 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             js[t], r_var, r_std = per_k[k]
             ys[t] = (C @ x_next if sel is None else x_next[sel]) + r_std * e[t]
         try:
-            post = measurement_update(m_pred, W_pred, C, rows, r_var, ys[t])
+            if not checked:
+                post = measurement_update(m_pred, W_pred, C, rows, r_var, ys[t])
+            elif dropped[t]:  # the echo is lost: predict only
+                ys[t] = math.nan
+                post = (m_pred, W_pred, 0.0)
+            elif gate is not None and (
+                innovation_nis(m_pred, W_pred, C, r_var, ys[t]) > gate_nis
+            ):  # rejected by the gate: predict only
+                gated[t] = True
+                post = (m_pred, W_pred, 0.0)
+            else:
+                post = measurement_update(m_pred, W_pred, C, rows, r_var, ys[t])
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
         means[t + 1], covs[t + 1], vfe[t] = post
@@ -221,6 +284,9 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         gaps=gaps,
         nodes=nodes,
         snr=snr,
+        dropped=dropped,
+        outliers=outliers,
+        gated=gated,
     )
 
 
