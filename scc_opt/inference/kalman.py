@@ -26,6 +26,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.gaussian import (
     LOG_2PI,
+    innovation_nis,
     measurement_update,
     posterior_covariance,
     predict,
@@ -45,6 +46,7 @@ __all__ = [
     "selected_rows",
     "selection_index",
     "measurement_update",
+    "innovation_nis",
     "free_energy",
     "gaussian_vfe",
     "posterior_covariance",
