@@ -47,6 +47,7 @@ def _closed_loop(backend, objective, **limits):
 QUANTITY = {
     "omega_max": (0.105, lambda mu, xd: np.abs(mu[..., 3])),
     "rho_corridor": (2.0, lambda mu, xd: np.abs(mu[..., 0] - xd[..., 0])),
+    "psi_corridor": (0.1, lambda mu, xd: np.abs(mu[..., 1] - xd[..., 1])),
 }
 
 

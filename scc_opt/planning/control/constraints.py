@@ -131,6 +131,7 @@ CONSTRAINT_BUILDERS: dict[str, Callable[[float], StageConstraint]] = {
     "v_rho_max": lambda v: _sym("v_rho_max", "x", [0, 0, 1, 0], v),
     "omega_max": lambda v: _sym("omega_max", "x", [0, 0, 0, 1], v),
     "rho_corridor": lambda v: _sym("rho_corridor", "dx", [1, 0, 0, 0], v),
+    "psi_corridor": lambda v: _sym("psi_corridor", "dx", [0, 1, 0, 0], v),
 }
 
 

@@ -15,6 +15,8 @@ da_max [m/s^2 per step], dalpha_max [rad/s^2 per step] : input-rate limits
 rho_min [m] : minimum planned range; v_rho_max [m/s] : maximum planned ``|v_rho|``
 omega_max [rad/s] : maximum planned ``|omega|``
 rho_corridor [m] : tracking corridor ``|rho(mu_tau) - rho_des(tau)| <= rho_corridor``
+psi_corridor [rad] : azimuth corridor ``|psi(mu_tau) - psi_des(tau)| <= psi_corridor`` (a
+    mission limit: the planned mean keeps within it of the reference's azimuth)
 tol : Clarabel's ``tol_gap_abs = tol_gap_rel = tol_feas`` (default 1e-8)
 max_iter : Clarabel's iteration limit (default 100)
 """
@@ -55,6 +57,7 @@ class ControlOptions:
     v_rho_max: float | None = None
     omega_max: float | None = None
     rho_corridor: float | None = None
+    psi_corridor: float | None = None
     tol: float = 1e-8
     max_iter: int = 100
 

@@ -89,7 +89,7 @@ class RiskAmbiguityLoop(ControlLoop):
     Raises
     ------
     ConfigError
-        ``rho_corridor`` with a varying channel: the corridor is measured from the desired
+        ``rho_corridor`` or ``psi_corridor`` with a varying channel: the corridor is measured from the desired
         states, which the linearisation shifts.
     """
 
@@ -97,13 +97,14 @@ class RiskAmbiguityLoop(ControlLoop):
         super().__init__(scenario, copts, backend)
         self.scenario = scenario
         self.sensing = scenario.sensing
-        if self.sensing.varying and copts.rho_corridor is not None:
-            raise ConfigError(
-                "not available with objective = 'risk-ambiguity' and a varying channel"
-                " (the linearised ambiguity shifts the desired states the corridor is"
-                " measured from)",
-                field="rho_corridor",
-            )
+        for name in ("rho_corridor", "psi_corridor"):
+            if self.sensing.varying and getattr(copts, name) is not None:
+                raise ConfigError(
+                    "not available with objective = 'risk-ambiguity' and a varying channel"
+                    " (the linearised ambiguity shifts the desired states the corridor is"
+                    " measured from)",
+                    field=name,
+                )
         self.k_ref = scenario.k_star()
         d = self.problem
         self._Qs = np.stack(d.Qs)  # (N, 4, 4)
