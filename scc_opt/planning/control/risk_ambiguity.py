@@ -89,8 +89,8 @@ class RiskAmbiguityLoop(ControlLoop):
     Raises
     ------
     ConfigError
-        ``rho_corridor`` or ``psi_corridor`` with a varying channel: the corridor is measured from the desired
-        states, which the linearisation shifts.
+        ``rho_corridor`` or ``psi_corridor`` with a varying channel: the corridor is
+        measured from the desired states, which the linearisation shifts.
     """
 
     def __init__(self, scenario, copts, backend=None):
