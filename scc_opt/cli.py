@@ -33,6 +33,7 @@ import shlex
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from .core.errors import ConfigError
@@ -51,8 +52,10 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message} (see '{self.prog} --help')")
 
 
-# Each command imports the layers it needs inside its own body, deliberately: the CLI starts
-# (--help, a usage error, Ctrl-C handling) without importing numpy, scipy or cvxpy.
+# Every command below (_cmd_run, _cmd_report, _print_list, _cmd_bench) imports the layers it
+# needs inside its own body, deliberately: the CLI starts (--help, a usage error, Ctrl-C
+# handling) without importing numpy, scipy or cvxpy; so does _dispatch, which imports numpy
+# once the arguments are parsed.
 def _cmd_run(args) -> int:
     from .core.files import RESULTS_DIR, check_output_dir
     from .core.validation import MAX_SEEDS, MAX_STEPS, MAX_WORKERS, as_int, as_path
@@ -334,14 +337,12 @@ def _error(message: str) -> int:
 
 def _dispatch(argv: list[str] | None) -> int:
     """Parse and run one command; numpy's floating-point warnings are silenced."""
-    import warnings
-
     with warnings.catch_warnings(record=True) as caught:
         try:
             args = build_parser().parse_args(argv)
         except UsageError as exc:
             return _error(str(exc))
-        import numpy as np
+        import numpy as np  # lazy (see above): after a usage error, never imported
 
         try:
             with np.errstate(all="ignore"):

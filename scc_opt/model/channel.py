@@ -84,7 +84,7 @@ class ChannelMap:
 
     @cached_property
     def _spline(self):
-        from scipy.interpolate import RectBivariateSpline
+        from scipy.interpolate import RectBivariateSpline  # lazy: only a map channel needs it
 
         kx, ky = min(3, self.x.size - 1), min(3, self.y.size - 1)
         return RectBivariateSpline(self.x, self.y, self.offset_db.T, kx=kx, ky=ky, s=0)

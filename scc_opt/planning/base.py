@@ -148,7 +148,10 @@ class Plan:
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """Base class of the planners' option dataclasses (subclass per planner)."""
+    """Base class of the planners' option dataclasses (subclass per planner).
+
+    Options are frozen and parsed once per planner spec: every planner built from a spec
+    shares the one options object, so a planner must never change its options."""
 
     @classmethod
     def parse(cls, options: dict[str, Any], source: str | None = None):

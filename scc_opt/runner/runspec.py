@@ -1,8 +1,10 @@
 """The spec of one (row, seed) run of an experiment: what a worker is sent.
 
 A :class:`RunSpec` is small and picklable (the row's planner spec and scenario or fleet,
-the seed, the number of steps). This module imports no numerical code, so a worker process
-that unpickles a spec starts fast; :func:`scc_opt.runner.runs.execute` computes it.
+the seed, the number of steps); :func:`scc_opt.runner.runs.execute` computes it. This module
+itself imports no numerical code (unpickling a real spec imports the model and the planners
+its fields need, but a worker that is sent a spec of other types, as the executor's tests
+do, starts without them).
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ import json
 import os
 import re
 import shutil
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -106,10 +107,12 @@ def code_hash(planner_types: list[str] = ()) -> str:
 
     Covers the code of every ``.py`` module of this package and of the source files of the
     plugin planner classes among ``planner_types`` (their syntax trees without docstrings
-    or comments: editing a docstring keeps the saved runs), and the versions of numpy,
-    scipy, cvxpy and clarabel.
+    or comments: editing a docstring keeps the saved runs), the Python version (``ast.dump``'s
+    text, like the arithmetic, may differ between Python versions, so saved runs are not
+    reused across them), and the versions of numpy, scipy, cvxpy, clarabel and daqp.
     """
     h = hashlib.sha256()
+    h.update(f"python {sys.version_info[0]}.{sys.version_info[1]}\0".encode())
     pkg = Path(__file__).resolve().parents[1]  # scc_opt/ (this file is scc_opt/runner/)
     for f in sorted(pkg.rglob("*.py")):
         rel = f.relative_to(pkg).as_posix()
@@ -117,7 +120,7 @@ def code_hash(planner_types: list[str] = ()) -> str:
     for f in plugin_source_files(list(planner_types)):
         name = Path(f).name
         h.update(name.encode() + b"\0" + _code_digest(Path(f).read_bytes(), name) + b"\0")
-    for dist in ("numpy", "scipy", "cvxpy", "clarabel"):
+    for dist in ("numpy", "scipy", "cvxpy", "clarabel", "daqp"):
         try:
             h.update(f"{dist}=={metadata.version(dist)}\0".encode())
         except metadata.PackageNotFoundError:

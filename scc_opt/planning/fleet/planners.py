@@ -159,11 +159,10 @@ class FleetPlanner(BasePlanner):
         return self.checked(plan, step)
 
     def checked(self, plan: FleetPlan, step: int) -> FleetPlan:
-        """Return ``plan`` if its inputs are finite and its allocation ``k`` (M,) lies in
-        ``k_min..K`` within the slot budget; otherwise raise :class:`PlanningError`."""
+        """Return ``plan`` if its allocation ``k`` (M,) lies in ``k_min..K`` within the slot
+        budget; otherwise raise :class:`PlanningError`. (Each UAV's inputs were checked by its
+        own control planner's :meth:`~scc_opt.Planner.checked`.)"""
         fl, k = self.fleet, plan.k
-        if not np.all(np.isfinite(plan.u)):
-            raise PlanningError(f"planner {self.name!r} at step {step}: no finite input")
         if k.min() < fl.k_min or k.max() > fl.K or k.sum() > fl.slot_budget:
             raise PlanningError(
                 f"planner {self.name!r} at step {step}: allocation {k.tolist()} outside"

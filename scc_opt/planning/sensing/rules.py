@@ -106,7 +106,9 @@ class CoupledRule:
 
 
 def make_rule(scenario: Scenario, opts, horizon: int, k_max: int, terminal_Q):
-    """The rule named by ``opts.sensing`` (a :class:`~.options.SensingOptions`)."""
+    """The rule named by ``opts.sensing`` (a :class:`~.options.SensingOptions`). ``k_max`` is
+    the resolved ``opts.k_max`` (default ``K``), which the coupled program resolves from
+    ``opts`` itself in the same way (:func:`~.options.resolve_k_bounds`)."""
     if opts.sensing == "goal-prior":
         return GoalPriorRule(scenario, horizon, opts.k_min, k_max)
     return CoupledRule(

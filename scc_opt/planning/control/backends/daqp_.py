@@ -48,7 +48,7 @@ class DaqpBackend:
 
     def __init__(self, problem: ControlProblem):
         try:
-            import daqp
+            import daqp  # here, to turn a broken install into a ConfigError
         except ImportError:  # pragma: no cover - daqp is a dependency
             raise ConfigError(
                 "backend 'daqp' needs the daqp package (pip install daqp)", field="backend"
