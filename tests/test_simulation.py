@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from scc_opt import ConfigError, load_planner, simulate
+from scc_opt import ConfigError, load_experiment, load_planner, load_scenario, simulate
 
 
 @pytest.mark.parametrize("name", ["aif-one-step", "random-sensing"])
@@ -172,3 +172,50 @@ def test_cli_writes_nothing_when_a_run_stops(tmp_path, capsys, monkeypatch):
     assert err[-1].startswith("scc-opt: error: run stopped at step 2 (planner 'greedy'")
     assert "not finite" in err[-1] and len(err) == 2  # the start line, then the error
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e.toml"]
+
+
+def test_tracking_errors_match_an_independent_computation_from_the_run():
+    """RMS estimation and tracking errors (design.md, "Simulation") against plain Python
+    loops over the run's own arrays, and through the experiment summary (mean over seeds)."""
+    import math
+
+    from scc_opt.runner.runs import execute
+    from scc_opt.runner.runspec import make_specs
+    from scc_opt.runner.summary import summarize
+    from scc_opt.simulation.record import tracking_errors
+
+    sc = load_scenario("paper")
+    run = simulate(sc, load_planner("aif-one-step", sc), seed=3, steps=40)
+    xd = sc.desired(np.arange(41))
+    est, rng_, az, arc, az_max = [], [], [], [], 0.0
+    for t in range(1, 41):
+        (r, p, _, _), (rm, pm, _, _) = run.x[t], run.means[t]
+        est.append(
+            math.dist((rm * math.cos(pm), rm * math.sin(pm)), (r * math.cos(p), r * math.sin(p)))
+        )
+        rng_.append(r - xd[t][0])
+        az.append(p - xd[t][1])
+        arc.append(xd[t][0] * (p - xd[t][1]))
+        az_max = max(az_max, abs(p - xd[t][1]))
+
+    def rms(v):
+        return math.sqrt(sum(e * e for e in v) / len(v))
+
+    got = tracking_errors(run.x, run.means, xd)
+    want = {"rms_estimation_m": rms(est), "rms_range_m": rms(rng_), "rms_azimuth_rad": rms(az)}
+    want |= {"rms_arc_m": rms(arc), "max_azimuth_rad": az_max}
+    assert set(got) == set(want)
+    for key, value in want.items():
+        np.testing.assert_allclose(got[key], value, rtol=1e-12, err_msg=key)
+    assert got["rms_estimation_m"] > 0 and got["max_azimuth_rad"] >= got["rms_azimuth_rad"]
+
+    exp = load_experiment("smoke", seeds=2, steps=20)
+    results = [execute(s, {}) for s in make_specs(exp)]
+    summary = summarize(exp, results)
+    for i, row in enumerate(summary["rows"]):
+        per_run = [r["tracking"] for r in results if r["row"] == i]
+        for key in ("rms_estimation_m", "rms_arc_m"):
+            np.testing.assert_allclose(
+                row["tracking"][key]["mean"], np.mean([t[key] for t in per_run]), rtol=1e-12
+            )
+        assert row["tracking"]["max_azimuth_rad"] == max(t["max_azimuth_rad"] for t in per_run)

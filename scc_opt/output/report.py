@@ -30,7 +30,7 @@ from ..core.files import (
 from ..core.jsonable import to_jsonable
 from ..runner.experiment import Experiment, load_experiment
 from ..runner.runstore import RunStore, experiment_hash
-from ..runner.summary import summarize
+from ..runner.summary import TRACKING, summarize
 from .figures import figures_of
 from .fleet_report import fleet_report_lines
 
@@ -184,6 +184,20 @@ def render_report(exp: Experiment, summary: dict, figures: list[str]) -> str:
                 v = r["k_by_snr_zone"][z]
                 mk = v["mean_k"]
                 cells.append("-" if mk is None else f"{mk:.2f} ({v['steps']} steps)")
+            lines.append(f"| {r['planner']} | {_params(r['params'])} | " + " | ".join(cells) + " |")
+    tracked = [r for r in summary["rows"] if "tracking" in r]
+    if tracked:
+        lines += [
+            "",
+            "## Estimation and tracking errors (RMS over steps, mean over seeds)",
+            "",
+            "| planner | params | estimation [m] | range [m] | azimuth [rad] | arc [m] |"
+            " max azimuth [rad] |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in tracked:
+            e = r["tracking"]
+            cells = [f"{e[m]['mean']:.4g}" for m in TRACKING] + [f"{e['max_azimuth_rad']:.3g}"]
             lines.append(f"| {r['planner']} | {_params(r['params'])} | " + " | ".join(cells) + " |")
     if exp.is_fleet:  # per-UAV table instead of the paper's discrepancies
         lines += ["", *fleet_report_lines(exp, summary)]

@@ -37,7 +37,8 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
         ``row``, ``seed``, ``control_cost``, ``sensing_cost``, ``total_cost``,
         ``mean_subcarriers``, ``plan_times``, ``solve_times``, ``status_counts``,
         ``gap_max``, ``nodes_mean``, ``fault_counts`` (``dropped``, ``outliers``, ``gated``;
-        only when one is non-zero) and, with ``keep_trace``, ``trace``.
+        only when one is non-zero), ``tracking`` (the RMS errors of
+        :func:`~scc_opt.simulation.record.tracking_errors`) and, with ``keep_trace``, ``trace``.
     """
     cache = _PLANNERS if planners is None else planners
     key = (spec.batch, spec.row)
@@ -53,8 +54,12 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
 
     if isinstance(spec.scenario, Fleet):  # design.md, "Fleet"
         return fleet_result(spec, planner)
+    from ..simulation.record import tracking_errors
+
     run = simulate(spec.scenario, planner, spec.seed, spec.steps)
     out = {"row": spec.row, "seed": spec.seed, **run.numbers()}
+    x_des = spec.scenario.desired(np.arange(spec.steps + 1))
+    out["tracking"] = tracking_errors(run.x, run.means, x_des)
     faults = run.fault_counts()
     if faults is not None:  # design.md, "Simulation": only runs with a fault or a gated step
         out["fault_counts"] = faults
@@ -63,7 +68,7 @@ def execute(spec: RunSpec, planners: dict | None = None) -> dict:
     if spec.keep_trace:
         out["trace"] = {
             "x": run.x,
-            "x_des": spec.scenario.desired(np.arange(spec.steps + 1)),
+            "x_des": x_des,
             "k": run.k,
             "cum_control": np.cumsum(run.control_costs),
             "cum_sensing": np.cumsum(run.sensing_costs),
@@ -92,10 +97,14 @@ def fleet_result(spec: RunSpec, planner) -> dict:
     :func:`execute`, plus ``per_uav``: ``names``, ``control``,
     ``sensing``, ``mean_k``, each (M,)); with ``keep_trace`` the trace arrays are (T, M)."""
     from ..simulation import simulate_fleet  # lazy, as in execute
+    from ..simulation.record import tracking_errors
 
     fleet = spec.scenario
     run = simulate_fleet(fleet, planner, spec.seed, spec.steps)
     out = {"row": spec.row, "seed": spec.seed, **run.numbers()}
+    T = spec.steps
+    x_des = np.stack([sc.desired(np.arange(T + 1)) for sc in fleet.uavs], axis=1)
+    out["tracking"] = tracking_errors(run.x, run.means, x_des)
     out["per_uav"] = {
         "names": list(run.uav_names),
         "control": run.per_uav_control.tolist(),
@@ -103,10 +112,9 @@ def fleet_result(spec: RunSpec, planner) -> dict:
         "mean_k": run.per_uav_mean_k.tolist(),
     }
     if spec.keep_trace:
-        T = spec.steps
         out["trace"] = {
             "x": run.x,
-            "x_des": np.stack([sc.desired(np.arange(T + 1)) for sc in fleet.uavs], axis=1),
+            "x_des": x_des,
             "k": run.k,
             "cum_control": np.cumsum(run.control_costs, axis=0),
             "cum_sensing": np.cumsum(run.sensing_costs, axis=0),

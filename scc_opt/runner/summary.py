@@ -13,9 +13,10 @@ import numpy as np
 from scipy import stats
 
 from ..planning.base import OPTIMAL_STATUSES
+from ..simulation.record import TRACKING_METRICS as TRACKING
 from .experiment import METRICS, Experiment
 
-__all__ = ["summarize", "stat"]
+__all__ = ["summarize", "stat", "TRACKING"]
 
 
 def stat(values: np.ndarray) -> dict:
@@ -86,6 +87,10 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
         if gaps:
             out["integer_gap_max"] = float(max(gaps))
             out["nodes_mean"] = float(np.mean([r["nodes_mean"] for r in rs]))
+        tracked = [r["tracking"] for r in rs if "tracking" in r]
+        if tracked:  # means over seeds of each run's RMS errors (design.md, "Simulation")
+            out["tracking"] = {m: stat(np.array([t[m] for t in tracked])) for m in TRACKING}
+            out["tracking"]["max_azimuth_rad"] = float(max(t["max_azimuth_rad"] for t in tracked))
         rows_out.append(out)
     return {
         "experiment": exp.name,

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RunRecord", "batch_control_costs"]
+__all__ = ["RunRecord", "batch_control_costs", "tracking_errors", "TRACKING_METRICS"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,3 +101,44 @@ def batch_control_costs(err: np.ndarray, u: np.ndarray, Qg, Rg) -> np.ndarray:
     """``J_c = err' Q_goal err + u' R_goal u`` per row of ``err`` (T, 4) and ``u`` (T, 2)
     (shared by the single-UAV and the fleet loops, so their numbers agree bit for bit)."""
     return np.einsum("ti,ij,tj->t", err, Qg, err) + np.einsum("ti,ij,tj->t", u, Rg, u)
+
+
+#: The tracking user's metrics of a run (:func:`tracking_errors`), RMS over steps 1..T.
+TRACKING_METRICS = ("rms_estimation_m", "rms_range_m", "rms_azimuth_rad", "rms_arc_m")
+
+
+def tracking_errors(x: np.ndarray, means: np.ndarray, x_des: np.ndarray) -> dict[str, float]:
+    r"""The estimation and tracking errors of a run, RMS over the steps ``t = 1..T``.
+
+    Parameters
+    ----------
+    x, means, x_des : ndarray, shape (T+1, [M,] 4)
+        True states, belief means (the posterior after ``y_t``) and the desired trajectory
+        (a fleet's carry a UAV axis; the RMS is then over UAVs and steps).
+
+    Returns
+    -------
+    dict
+        ``rms_estimation_m``: the distance between the positions of the mean and of the true
+        state, :math:`|p(m_t) - p(x_t)|` with :math:`p = (\rho\cos\psi, \rho\sin\psi)`;
+        ``rms_range_m``: :math:`\rho_t - \rho^{des}_t`; ``rms_azimuth_rad``:
+        :math:`\psi_t - \psi^{des}_t` (not wrapped: a UAV a lap behind is :math:`2\pi` off);
+        ``rms_arc_m``: the same in metres of arc, :math:`\rho^{des}_t (\psi_t -
+        \psi^{des}_t)`; ``max_azimuth_rad``: the largest :math:`|\psi_t - \psi^{des}_t|`.
+    """
+    xt, mt, dt = x[1:], means[1:], x_des[1:]
+    dx = mt[..., 0] * np.cos(mt[..., 1]) - xt[..., 0] * np.cos(xt[..., 1])
+    dy = mt[..., 0] * np.sin(mt[..., 1]) - xt[..., 0] * np.sin(xt[..., 1])
+    d_rho = xt[..., 0] - dt[..., 0]
+    d_psi = xt[..., 1] - dt[..., 1]
+
+    def rms(v):
+        return float(np.sqrt(np.mean(np.square(v))))
+
+    return {
+        "rms_estimation_m": rms(np.hypot(dx, dy)),
+        "rms_range_m": rms(d_rho),
+        "rms_azimuth_rad": rms(d_psi),
+        "rms_arc_m": rms(dt[..., 0] * d_psi),
+        "max_azimuth_rad": float(np.max(np.abs(d_psi))),
+    }
