@@ -393,6 +393,8 @@ def test_ctrl_c_with_workers_stops_them_and_writes_nothing(tmp_path):
             "scc_opt",
             "run",
             "paper-table",
+            "--seeds",
+            "100",  # the file's 20 end within seconds: a fast machine could finish by 1.5 s
             "--workers",
             "2",
             "--out",
