@@ -88,7 +88,9 @@ _BOARD: tuple[Any, int] | None = None
 
 
 def _init_worker(board=None, slots=None) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # The environment is the parent's, thread settings included (no OMP_NUM_THREADS here): a
+    # BLAS may round differently with another thread count (OpenBLAS 0.3.23 of numpy 1.26
+    # does, on coupled-n10), and a run's numbers must not depend on the worker count.
     # Ctrl-C is handled by the parent, which stops the workers
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):  # started blocked (see _sigint_held)
