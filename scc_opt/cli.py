@@ -17,8 +17,9 @@ Commands
     Rebuild ``report.md`` and the figures from the runs saved in ``RESULTS_DIR``.
 ``scc-opt list``
     The planners and experiments names resolve to, and where each comes from.
-``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--scenario S] [--out F] [--compare]``
-    Per-step plan latency of planners on the paper scenario (or ``--scenario``).
+``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--scenario S] [--load N] ...``
+    Per-step plan latency of planners on the paper scenario (or ``--scenario``), beside
+    ``--load`` busy processes; also ``[--out F] [--compare]``.
 
 Bad input, including a bad command line, prints one line
 ``scc-opt: error: <file>: field '<f>': <what>`` and exits with code 2, and
@@ -210,6 +211,8 @@ def _cmd_list(args) -> int:
 def _cmd_bench(args) -> int:
     from .bench.planners import run_bench, run_compare
 
+    if args.load is not None and (args.fleet is not None or args.compare):
+        raise ConfigError("not with --fleet or --compare", field="--load")
     if args.fleet is not None:
         from .bench.fleet import run_fleet_bench
 
@@ -235,6 +238,7 @@ def _cmd_bench(args) -> int:
         repeat=args.repeat,
         out=args.out,
         scenario=args.scenario,
+        load=0 if args.load is None else args.load,
     )
 
 
@@ -290,6 +294,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         help="write the JSON here (default results/bench.json); an existing file is replaced"
         " only if scc-opt bench wrote it; a symlink or any other file is refused",
+    )
+    b.add_argument(
+        "--load",
+        type=int,
+        help="busy processes (pure-Python spin loops, 0..4 per core) running beside the timed"
+        " planner, started before and stopped after the timing: latency under contention"
+        " (default 0)",
     )
     b.add_argument(
         "--compare",

@@ -11,8 +11,11 @@ in milliseconds, ``overhead = plan - solve``, and the ratio
 backends. Planners whose plan depends on the channel (type ``joint``, objective
 ``risk-ambiguity``) are also measured on the path-loss channel
 (:data:`CHANNEL_SCENARIO`, rows named ``<planner>@path-loss``), and the SCP
-iterations of ``joint`` planners are reported (median, p95, max). Timings are
-measurements, not assertions: nothing here fails on a slow machine.
+iterations of ``joint`` planners are reported (median, p95, max). With ``load = N``
+(``--load``) N busy processes spin beside the timed planner for the whole timing
+(:mod:`.load`), so the latencies are those under contention; the JSON records ``load`` and
+the busy processes' ids. Timings are measurements, not assertions: nothing here fails on a
+slow machine.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from ..planning.base import Planner
 from ..planning.specs import PlannerSpec, load_planner_spec
 from ..simulation.single import simulate
 from .compare import compare_backends
+from .load import busy_processes, check_load
 
 __all__ = ["bench_planner", "run_bench", "run_compare", "shipped_planner_names"]
 
@@ -128,7 +132,11 @@ def bench_planner(spec: PlannerSpec, scenario: Scenario, steps: int, repeat: int
         "backend": spec.options.get("backend", "clarabel") if spec.type == "efe" else "n/a",
         "horizon": int(spec.options.get("horizon", 1)),
         "steps_measured": int(plan_ms.size),
-        "plan_ms": {"median": med(plan_ms), "p95": float(np.percentile(plan_ms, 95))},
+        "plan_ms": {
+            "median": med(plan_ms),
+            "p95": float(np.percentile(plan_ms, 95)),
+            "p99": float(np.percentile(plan_ms, 99)),
+        },
         "solve_ms": {"median": med(solve_ms), "p95": float(np.percentile(solve_ms, 95))},
         "update_ms": {"median": med(upd_ms)},
         # cvxpy backend: Clarabel's own report (setup + solve) inside problem.solve()
@@ -181,11 +189,13 @@ def run_bench(
     out: str | None = None,
     stream=None,
     scenario: str = "paper",
+    load: int = 0,
 ) -> int:
     """Benchmark planners on a scenario (default the paper's; a name or a TOML file, e.g.
-    ``"ckm-zones"``); print a table (on ``stream``, default the current ``sys.stdout``) and
-    write JSON."""
+    ``"ckm-zones"``) beside ``load`` busy processes; print a table (on ``stream``, default
+    the current ``sys.stdout``) and write JSON."""
     stream = sys.stdout if stream is None else stream
+    load = check_load(load)
     if steps < 2:
         raise ConfigError(f"expected an integer >= 2, got {steps}", field="--steps")
     if not 1 <= repeat <= MAX_REPEAT:
@@ -206,8 +216,9 @@ def run_bench(
         f" {'overhead':>8} {'plan/solve':>10} {'clarabel*':>9} {'loop us':>8}  [ms]",
         file=stream,
     )
-    for spec, scen, label in runs:
-        r = bench_planner(spec, scen, steps, repeat)
+    with busy_processes(load) as pids:
+        measured = [(label, bench_planner(spec, scen, steps, repeat)) for spec, scen, label in runs]
+    for label, r in measured:
         r["planner"] = label
         rows.append(r)
         ratio = f"{r['plan_over_solve']:.2f}" if r["plan_over_solve"] else "n/a"
@@ -235,6 +246,8 @@ def run_bench(
         "channel_scenario": CHANNEL_SCENARIO,
         "steps": steps,
         "repeat": repeat,
+        "load": load,
+        "load_pids": pids,
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
         "rows": rows,
     }

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core import clock
 from ..core.errors import ConfigError
 from ..inference import Belief
 from .base import Plan, PlannerOptions
@@ -85,9 +86,11 @@ class EFEPlanner(QPPlanner):
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)
+        ms = self.options.deadline_ms
+        deadline = None if ms is None else clock.now() + 1e-3 * ms
         with np.errstate(all="ignore"):  # overflow shows as a (fallback) status, not a warning
             res = self.control.solve(belief, step, silence=False)
-            dec = self.rule.decide(belief.cov, res.mean)
+            dec = self.rule.decide(belief.cov, res.mean, deadline=deadline)
         U, status, sol = res.U, res.status, res.solution
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"

@@ -60,6 +60,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from ..core import clock
 from ..core.errors import ConfigError
 from ..core.validation import as_int, as_positive
 from ..inference import Belief
@@ -163,7 +164,8 @@ class JointPlanner(QPPlanner):
             )
         self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
         self.control = RiskAmbiguityLoop(scenario, o.control_options())
-        sopts = dataclasses.replace(o.sensing_options(), sensing="coupled")
+        # the rule is handed the plan's deadline at every call (it bounds the SCP too)
+        sopts = dataclasses.replace(o.sensing_options(), sensing="coupled", deadline_ms=None)
         self.rule = make_rule(scenario, sopts, o.horizon, self.k_max, self.control.problem.Qs[-1])
         self.program = self.rule.program
         self.cq = self.control.exact.cq  # the certainty-equivalent condensed QP
@@ -212,15 +214,25 @@ class JointPlanner(QPPlanner):
         x = np.asarray(x, dtype=float)
         return x.reshape(U0.shape) if np.all(np.isfinite(x)) else None
 
+    def _decide(self, W, mean, deadline):
+        """The rule's decision, with the plan's deadline if it has one."""
+        if deadline is None:
+            return self.rule.decide(W, mean)
+        return self.rule.decide(W, mean, deadline=deadline)
+
     def _in_range(self, k) -> bool:
         k = np.asarray(k)
         return bool(k.min() >= self.options.k_min and k.max() <= self.k_max)
 
-    def scp(self, m, W, data, U0, k0, fresh: bool = False, max_iter=None) -> SCPResult:
+    def scp(
+        self, m, W, data, U0, k0, fresh: bool = False, max_iter=None, deadline=None
+    ) -> SCPResult:
         """Run the SCP of the module docstring from ``(U0, k0)``; ``data`` the step's
         condensed CE QP (constraints included); ``fresh`` if ``k0`` is the sensing block's
         answer at ``U0`` already (its first solve is then skipped); ``max_iter`` default
-        ``scp_max_iter``."""
+        ``scp_max_iter``. ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time),
+        checked before every iteration and passed to the sensing block, stops the SCP at the
+        last accepted iterate (status ``"deadline"``)."""
         o = self.options
         U, k = np.array(U0, dtype=float), np.asarray(k0, dtype=int).copy()
         F, f = self.exact_objective(m, W, data, U, k)
@@ -228,6 +240,9 @@ class JointPlanner(QPPlanner):
         delta = o.trust_region
         status, nqp, nsens, accepted = "max_iter", 0, 0, None
         for _ in range(o.scp_max_iter if max_iter is None else max_iter):
+            if deadline is not None and clock.now() >= deadline:
+                status = "deadline"
+                break
             F_start = F
             # control block
             c = self.linear_term(m, W, U, k)
@@ -254,7 +269,7 @@ class JointPlanner(QPPlanner):
             # sensing block (skipped while k is already the program's answer at this U)
             if not fresh:
                 mu, _ = self._channel(m, U)
-                dec = self.rule.decide(W, mu)
+                dec = self._decide(W, mu, deadline)
                 nsens += 1
                 fresh = True
                 if not dec.status.startswith("fallback") and self._in_range(dec.k):
@@ -262,6 +277,10 @@ class JointPlanner(QPPlanner):
                     if math.isfinite(Fk) and Fk < F:
                         k, F, f = np.asarray(dec.k, dtype=int).copy(), Fk, fk
                         accepted = dec
+                elif dec.status == "fallback:deadline":  # the block could not run
+                    hist.append(F)
+                    status = "deadline"
+                    break
             hist.append(F)
             if F_start - F <= o.scp_tol * max(1.0, abs(F)):
                 status = "converged"
@@ -273,11 +292,12 @@ class JointPlanner(QPPlanner):
         step = self.check_inputs(belief, step)
         o = self.options
         t0 = time.perf_counter()
+        deadline = None if o.deadline_ms is None else clock.now() + 1e-3 * o.deadline_ms
         m, W = belief.mean, belief.cov
         u_prev = self.control.u_prev.copy()
         res = self.control.solve(belief, step)
         with np.errstate(all="ignore"):
-            dec = self.rule.decide(W, res.mean)
+            dec = self._decide(W, res.mean, deadline)
         status = res.status
         if status == "optimal" and dec.status != "optimal":
             status = f"sensing:{dec.status}"
@@ -292,7 +312,7 @@ class JointPlanner(QPPlanner):
                     data = self.cq.fill(m, W, xd, u_prev)
                     # a constant channel: the blocks share no variable, the start is the answer
                     iters = o.scp_max_iter if self.scenario.sensing.varying else 0
-                    r = self.scp(m, W, data, U, k, fresh=True, max_iter=iters)
+                    r = self.scp(m, W, data, U, k, fresh=True, max_iter=iters, deadline=deadline)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError, ConfigError) as exc:
                 info.update(
                     scp_iterations=0,
@@ -307,6 +327,9 @@ class JointPlanner(QPPlanner):
                     scp_status = r.status if self.scenario.sensing.varying else "constant_channel"
                     if r.decision is not None:
                         dec = r.decision
+                    # the best iterate so far, not the SCP's end (or a search stopped inside)
+                    if r.status == "deadline" or dec.status == "deadline":
+                        status = "deadline"
                 else:
                     scp_status = "fallback:nonfinite"
                 info.update(

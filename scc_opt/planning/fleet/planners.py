@@ -22,12 +22,13 @@ from typing import ClassVar
 
 import numpy as np
 
+from ...core import clock
 from ...core.errors import ConfigError, PlanningError
 from ...core.validation import as_choice, as_int, as_str
 from ...model import NU, Fleet
 from ..base import OPTIMAL_STATUSES, BasePlanner, PlannerOptions
 from ..registry import planner_class, register
-from ..sensing.options import check_search_limits
+from ..sensing.options import check_deadline, check_search_limits
 from ..specs import load_planner_spec
 from .allocation import equal_split, paper_split
 from .program import FLEET_INTEGER_MODES, FleetSensing
@@ -207,13 +208,16 @@ class FleetPaper(FleetPlanner):
 class FleetCoupledOptions(FleetOptions):
     """``fleet-coupled`` options: ``control``; ``integer`` (``"round"`` | ``"exact"``),
     ``horizon`` (N of the allocation program; default the control planner's),
-    ``node_limit``, ``time_limit_s``, ``sensing_tol`` (of ``exact``)."""
+    ``node_limit``, ``time_limit_s``, ``sensing_tol`` (of ``exact``), ``deadline_ms`` (of
+    ``exact``: a bound on the whole slot's plan, the UAVs' control plans included, in ms
+    from its start; default None)."""
 
     integer: str = "round"
     horizon: int | None = None
     node_limit: int = 2000
     time_limit_s: float = 10.0
     sensing_tol: float = 1e-7
+    deadline_ms: float | None = None
 
     def __post_init__(self):
         FleetOptions.__post_init__(self)
@@ -224,6 +228,9 @@ class FleetCoupledOptions(FleetOptions):
         limits = check_search_limits(self.node_limit, self.time_limit_s, self.sensing_tol)
         for name, value in zip(("node_limit", "time_limit_s", "sensing_tol"), limits, strict=True):
             s(self, name, value)
+        s(self, "deadline_ms", check_deadline(self.deadline_ms))
+        if self.deadline_ms is not None and self.integer != "exact":
+            raise ConfigError("only read with integer = 'exact'", field="deadline_ms")
 
 
 @register
@@ -233,6 +240,11 @@ class FleetCoupled(FleetPlanner):
     With a position-dependent channel the information coefficient of UAV ``i`` at planned
     slot ``tau`` is ``a_{i,tau} = a_i(mu_{i,tau})`` (``SensingModel.info_coeff``) along its
     control planner's planned mean ``mu_{i,1..N}`` (design.md, "Channel models").
+
+    With ``deadline_ms`` the slot's plan (the UAVs' control plans, then the search) is
+    bounded: the search returns its incumbent at the deadline (``sensing:deadline``); a
+    deadline passed before the search starts gives the last allocation shifted by one slot,
+    or before any, the equal split (``sensing:fallback:deadline``).
     """
 
     type_name = "fleet-coupled"
@@ -259,6 +271,25 @@ class FleetCoupled(FleetPlanner):
             tol=o.sensing_tol,
         )
         self._varying = [sc.sensing.varying for sc in fleet.uavs]
+        self._deadline = None
+
+    def plan(self, beliefs, step: int) -> FleetPlan:
+        ms = self.options.deadline_ms
+        self._deadline = None if ms is None else clock.now() + 1e-3 * ms
+        return super().plan(beliefs, step)
+
+    def _fallback(self, step):
+        """The allocation when the deadline passed before the search: the last schedule
+        shifted by one slot, or the equal split before any."""
+        k = self.program.previous_shifted()
+        if k is None:
+            fl = self.fleet
+            cols = [
+                equal_split(fl.M, fl.slot_budget, fl.K, step + 1 + tau)
+                for tau in range(self.horizon)
+            ]
+            k = np.stack(cols, axis=1)
+        return k, {"status": "fallback:deadline"}
 
     def reset(self, rngs=None):
         super().reset(rngs)
@@ -279,9 +310,12 @@ class FleetCoupled(FleetPlanner):
         return out
 
     def allocate(self, beliefs, plans, step):
+        deadline = self._deadline
+        if deadline is not None and clock.now() >= deadline:
+            return self._fallback(step)
         self.program.set_info_coeffs(self._info_coeffs(plans))
         with np.errstate(all="ignore"):
-            res = self.program.solve([b.cov for b in beliefs])
+            res = self.program.solve([b.cov for b in beliefs], deadline=deadline)
         return res.k, {
             "status": res.status,
             "objective": res.objective,

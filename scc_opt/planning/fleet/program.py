@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core import clock
 from ...core.errors import ConfigError
 from ...core.validation import as_choice, as_int, as_positive
 from ...model import NX
@@ -67,7 +68,7 @@ class FleetSensingResult:
     gap : float
         ``objective - bound``.
     status : str
-        ``"optimal"``, ``"node_limit"`` or ``"time_limit"``.
+        ``"optimal"``, ``"node_limit"``, ``"time_limit"`` or ``"deadline"``.
     nodes : int
         Relaxations and leaves evaluated (root included).
     solve_time_s : float
@@ -190,6 +191,13 @@ class FleetSensing(FleetRelaxations):
         self._price_cache.clear()
         self._points = []
 
+    def previous_shifted(self) -> np.ndarray | None:
+        """The last schedule (M, N) shifted by one slot, its last slot repeated (every slot
+        meets the budget rows, as the last plan's did), or None before the first solve."""
+        if self._prev is None:
+            return None
+        return np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).astype(int)
+
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
         """``a_{i,tau}``: a sequence of M scalars or (N,) arrays, or None for every UAV's
@@ -214,7 +222,7 @@ class FleetSensing(FleetRelaxations):
 
     # ------------------------------------------------------------------ search helpers
 
-    def _solve_separately(self, Ws, t_start):
+    def _solve_separately(self, Ws, t_start, deadline=None):
         """Every UAV's own program (its slot rows ``k_{i,tau} <= b - (M - 1) k_min``,
         implied by the fleet's), solved exactly one UAV at a time -> ``(k (M N,),
         objective, bound, fits, status, nodes, seconds)``. The fleet's feasible set lies
@@ -243,11 +251,11 @@ class FleetSensing(FleetRelaxations):
         ks, obj, bound, nodes, secs, status = [], 0.0, 0.0, 0, 0.0, "optimal"
         for i, sub in enumerate(self._subs):
             left = self.time_limit_s - (time.perf_counter() - t_start)
-            if left <= 0:
+            if left <= 0 or (deadline is not None and clock.now() >= deadline):
                 return None
             sub.time_limit_s = left
             sub.set_info_coeffs([self.obj.a[i]])
-            r = sub.solve([Ws[i]])
+            r = sub.solve([Ws[i]], deadline=deadline)
             ks.append(r.k[0])
             obj += r.objective
             bound += r.bound
@@ -405,8 +413,10 @@ class FleetSensing(FleetRelaxations):
                 refresh(np.array([i, j]))
         return K2.reshape(-1), float(fv.sum())
 
-    def solve(self, Ws) -> FleetSensingResult:
-        """Plan every UAV's ``k_{t+1..t+N}`` from the covariances ``Ws`` (M, 4, 4)."""
+    def solve(self, Ws, deadline=None) -> FleetSensingResult:
+        """Plan every UAV's ``k_{t+1..t+N}`` from the covariances ``Ws`` (M, 4, 4).
+        ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time) stops the search of
+        ``"exact"`` with its incumbent and certified bound (status ``"deadline"``)."""
         t_start = time.perf_counter()
         Ws = [np.asarray(W, dtype=float).reshape(NX, NX) for W in Ws]
         if len(Ws) != self.M:
@@ -453,7 +463,7 @@ class FleetSensing(FleetRelaxations):
         split = None
         # the root's continuous optimum (the relaxation in s) leaves budget to spare
         if self.integer == "exact" and self.M > 1 and self.decompose and root_fits:
-            split = self._solve_separately(Ws, t_start)
+            split = self._solve_separately(Ws, t_start, deadline)
         done = (
             split is not None
             and split[3]
@@ -482,6 +492,7 @@ class FleetSensing(FleetRelaxations):
                 solve_time=solve_time,
                 branch_score=None if self.branching == "fractional" else self._score(Ws),
                 branch_split=self._split if self._use_price else None,
+                deadline=deadline,
             )
             k, fk, bound, status, nodes, solve_time = (
                 bb.k,

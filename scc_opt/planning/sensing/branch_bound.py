@@ -14,7 +14,8 @@ Branching picks the coordinate whose relaxed ``sqrt(s)`` is most fractional. Wit
 ``sqrt(s)`` (where the caller's relaxation can use chords) and the two remainders.
 A node is pruned, and the search stops, when its bound is ``>= incumbent - tol *
 max(1, |incumbent|)``. The returned bound is the least of the incumbent, the pruned bounds
-and the open bounds: a certified lower bound even at a node or time limit.
+and the open bounds: a certified lower bound even at a node or time limit or at the
+``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time, status ``"deadline"``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core import clock
 from .coupling import Coupling
 
 __all__ = ["BranchAndBoundResult", "branch_and_bound"]
@@ -62,12 +64,15 @@ def branch_and_bound(
     solve_time: float = 0.0,
     branch_score=None,
     branch_split=None,
+    deadline: float | None = None,
 ) -> BranchAndBoundResult:
     """Search from the root ``(s_root, bound_root)`` and ``incumbent = (k, f)``.
     ``branch_score(s, kl, kh) -> (n,)``, if given, replaces the most-fractional rule: the
     free coordinate of the largest score is branched. ``branch_split(s, kl, kh, j) ->
     point or None``, if given and not None, splits coordinate ``j`` into ``[kl_j, point]``
-    and ``[point + 1, kh_j]`` instead."""
+    and ``[point + 1, kh_j]`` instead. ``deadline``, if given, stops the search (status
+    ``"deadline"``) once :func:`~scc_opt.core.clock.now` reaches it, checked before every
+    node as the limits are."""
 
     def tol_abs(inc):
         return tol * max(1.0, abs(inc))
@@ -91,6 +96,9 @@ def branch_and_bound(
             break
         if time.perf_counter() - t_start > time_limit_s:
             status = "time_limit"
+            break
+        if deadline is not None and clock.now() >= deadline:
+            status = "deadline"
             break
         heapq.heappop(heap)
         kr = np.sqrt(s)

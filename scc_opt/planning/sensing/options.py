@@ -11,6 +11,9 @@ relaxation : ``"riccati"`` (default) | ``"clarabel"`` -- how the coupled program
     relaxations are solved (``bound`` is the deprecated name of this key)
 node_limit, time_limit_s : branch-and-bound limits of ``integer = "exact"``
 sensing_tol : optimality tolerance of the integer search (absolute and relative)
+deadline_ms : a bound on the whole ``plan()`` call, in milliseconds from its start (default
+    None: none). With ``sensing = "coupled"`` only with ``integer = "exact"`` (the search
+    returns its incumbent at the deadline); with ``sensing = "joint"`` it bounds the SCP too
 channel_aware : plan each measurement's information along the planned trajectory,
     ``a_tau = a(mu_tau)`` (default: whenever the scenario's channel varies); ``false`` plans
     with the nominal constant SNR (the blind baseline). Coupled only.
@@ -37,6 +40,7 @@ __all__ = [
     "MAX_NODES",
     "MAX_TIME_S",
     "check_search_limits",
+    "check_deadline",
     "resolve_k_max",
     "resolve_k_bounds",
 ]
@@ -54,6 +58,7 @@ COUPLED_ONLY = (
     "time_limit_s",
     "sensing_tol",
     "channel_aware",
+    "deadline_ms",
 )
 #: largest node limit and time limit accepted
 MAX_NODES, MAX_TIME_S = 10**7, 3600.0
@@ -73,6 +78,7 @@ class SensingOptions:
     time_limit_s: float = 5.0
     sensing_tol: float = 1e-7
     channel_aware: bool | None = None
+    deadline_ms: float | None = None
     bound: str | None = None  # deprecated alias of relaxation
 
     def __post_init__(self):
@@ -109,6 +115,12 @@ class SensingOptions:
             s(self, name, value)
         if self.channel_aware is not None:
             s(self, "channel_aware", as_bool("channel_aware", self.channel_aware))
+        s(self, "deadline_ms", check_deadline(self.deadline_ms))
+        if self.deadline_ms is not None and self.sensing == "coupled" and self.integer != "exact":
+            raise ConfigError(
+                "only read with integer = 'exact' (the search it stops) or sensing = 'joint'",
+                field="deadline_ms",
+            )
 
     def replace(self, **changes) -> SensingOptions:
         """A copy with ``changes`` (keys of this class), validated again; an unknown key is
@@ -151,6 +163,21 @@ def check_search_limits(node_limit, time_limit_s, sensing_tol) -> tuple[int, flo
     if tl > MAX_TIME_S:
         raise ConfigError(f"expected at most {MAX_TIME_S:g} s, got {tl:g}", "time_limit_s")
     return nodes, tl, as_positive("sensing_tol", sensing_tol, allow_zero=True)
+
+
+def check_deadline(deadline_ms) -> float | None:
+    """A plan's deadline ``deadline_ms``, validated: None (none) or ``0 < deadline_ms <=
+    1000 * MAX_TIME_S`` (ms; the cap of the time limits). Every planner with a deadline
+    (the coupled and joint planners, the fleet program) uses this check."""
+    if deadline_ms is None:
+        return None
+    ms = as_positive("deadline_ms", deadline_ms)
+    if ms > 1000.0 * MAX_TIME_S:
+        raise ConfigError(
+            f"expected at most {1000.0 * MAX_TIME_S:g} ms (the time-limit cap), got {ms:g}",
+            "deadline_ms",
+        )
+    return ms
 
 
 def resolve_k_max(scenario, k_min: int, k_max: int | None) -> int:

@@ -57,7 +57,8 @@ class SensingResult:
     gap : float
         ``objective - bound``.
     status : str
-        ``"optimal"``, ``"node_limit"``, ``"time_limit"``, or a relaxation status.
+        ``"optimal"``, ``"node_limit"``, ``"time_limit"``, ``"deadline"``, or a relaxation
+        status.
     nodes : int
         Relaxations solved (root included).
     solve_time_s : float
@@ -323,13 +324,15 @@ class CoupledSensing:
         if self._conic is not None:
             self._conic.obj = model
 
-    def solve(self, W, info_coeff=None, aoa_variance=None) -> SensingResult:
+    def solve(self, W, info_coeff=None, aoa_variance=None, deadline=None) -> SensingResult:
         """Plan ``k_{t+1..t+N}`` from the posterior covariance ``W`` (4, 4); never raises on
         solver trouble (see ``status`` and ``fallbacks``).
 
         ``info_coeff`` (N,) and ``aoa_variance`` (N,), if given, are the channel along the
         planned trajectory for this solve (:meth:`set_channel`); otherwise the channel set
-        last is used."""
+        last is used. ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time) stops
+        the branch and bound of ``integer = "exact"`` with its incumbent and certified bound
+        (status ``"deadline"``); the root relaxation and its rounding always run."""
         if info_coeff is not None or aoa_variance is not None:
             self.set_channel(info_coeff, aoa_variance)
         W = self._check_W(W)
@@ -390,5 +393,6 @@ class CoupledSensing:
             t_start=t_start,
             three_way=self.chords,
             solve_time=solve_time,
+            deadline=deadline,
         )
         return result(bb.k, bb.objective, bb.bound, bb.status, bb.nodes, bb.solve_time_s)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...core import clock
 from ...model import Scenario
 from .program import CoupledSensing
 
@@ -43,7 +44,7 @@ class GoalPriorRule:
         self.k_star = scenario.k_star(k_min, k_max)
         self._k = np.full(horizon, self.k_star)
 
-    def decide(self, W, mean=None) -> SensingDecision:
+    def decide(self, W, mean=None, deadline=None) -> SensingDecision:
         """The same ``k*`` whatever the belief and trajectory (``log det R(k, x)`` separates
         into a ``log k`` and a ``log gamma(x)`` part, so the argmin does not move)."""
         return SensingDecision(self._k.copy())
@@ -57,7 +58,10 @@ class CoupledRule:
     (design.md, "Channel models"); otherwise the program plans with the nominal SNR (the
     blind baseline). A schedule that is not finite or leaves ``[k_min, k_max]`` (a
     numerically broken program, e.g. from a covariance of 1e300) is replaced by the
-    goal-prior ``k*`` with status ``fallback:<program status>``.
+    goal-prior ``k*`` with status ``fallback:<program status>``. So is a plan whose
+    ``deadline`` has passed before the program starts (status ``fallback:deadline``: the
+    search has nothing yet); a deadline reached inside the search returns its incumbent
+    (status ``deadline``, with its certified bound and gap).
     """
 
     def __init__(self, program: CoupledSensing, channel_aware: bool = True):
@@ -76,12 +80,14 @@ class CoupledRule:
         f2 = sens.aoa_variance(mean) if sens.aoa_scales_with_snr else None
         return a, f2
 
-    def decide(self, W, mean=None) -> SensingDecision:
+    def decide(self, W, mean=None, deadline=None) -> SensingDecision:
         """Plan from the posterior covariance ``W`` (4, 4) and the control program's
-        planned means ``mu_1..mu_N`` (N, 4)."""
+        planned means ``mu_1..mu_N`` (N, 4), by the absolute ``deadline`` if given."""
+        if deadline is not None and clock.now() >= deadline:
+            return SensingDecision(self._fallback.decide(W).k, status="fallback:deadline")
         a, f2 = self.channel_along(mean)
         self.program.set_channel(a, f2)
-        res = self.program.solve(W)
+        res = self.program.solve(W, deadline=deadline)
         k = np.asarray(res.k, dtype=float)
         p = self.program
         if not (np.all(np.isfinite(k)) and k.min() >= p.k_min - 0.5 and k.max() <= p.k_max + 0.5):

@@ -1,0 +1,244 @@
+"""Planner deadlines (design.md, "Statuses and fallback"): ``deadline_ms`` of the coupled
+(exact), joint and fleet planners. "The deadline is reached" is made deterministic by a clock
+that counts its calls (``scc_opt.core.clock.now`` replaced), never by real time."""
+
+import numpy as np
+import pytest
+
+import scc_opt as so
+from scc_opt.core import clock
+from scc_opt.core.errors import ConfigError
+from scc_opt.inference import Belief
+from scc_opt.model.fleet import load_fleet
+from scc_opt.planning.fleet.allocation import equal_split
+from scc_opt.planning.fleet.planners import FleetCoupledOptions
+from scc_opt.planning.joint import JointOptions
+from scc_opt.planning.sensing.options import SensingOptions
+from scc_opt.planning.sensing.program import CoupledSensing
+from scc_opt.simulation.fleet import simulate_fleet
+from scc_opt.simulation.single import simulate
+
+PATH_LOSS = {"channel": "path-loss", "path_loss_exponent": 2}
+
+
+class CountingClock:
+    """``now()`` returns 0, 1, 2, ... (seconds): the i-th reading of the clock is ``i``."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self):
+        t = float(self.calls)
+        self.calls += 1
+        return t
+
+
+@pytest.fixture
+def counting(monkeypatch):
+    c = CountingClock()
+    monkeypatch.setattr(clock, "now", c)
+    return c
+
+
+def _belief(sc, scale=0.3):
+    return Belief(np.array(sc.x0, dtype=float), scale * np.eye(4))
+
+
+def _hard_program(sc):
+    """A program whose exact search needs a few dozen nodes (39 here)."""
+    return CoupledSensing(sc, 8, integer="exact", node_limit=5000, time_limit_s=600)
+
+
+# -- validation --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [0, -5, 0.0, 3.6e6 + 1, "20", True, None.__class__, [20]])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda d: SensingOptions(sensing="coupled", integer="exact", deadline_ms=d),
+        lambda d: JointOptions(deadline_ms=d),
+        lambda d: FleetCoupledOptions(integer="exact", deadline_ms=d),
+    ],
+)
+def test_bad_deadlines_name_the_field(make, bad):
+    with pytest.raises(ConfigError) as exc:
+        make(bad)
+    assert exc.value.field == "deadline_ms"
+
+
+def test_a_deadline_only_where_it_is_read():
+    for kw in (
+        {"sensing": "goal-prior"},
+        {"sensing": "coupled", "integer": "round"},
+        {"sensing": "coupled", "integer": "relaxed"},
+    ):
+        with pytest.raises(ConfigError) as exc:
+            so.load_planner("efe-n10", so.Scenario.paper(), deadline_ms=20, **kw)
+        assert exc.value.field == "deadline_ms"
+    with pytest.raises(ConfigError) as exc:
+        FleetCoupledOptions(integer="round", deadline_ms=20)
+    assert exc.value.field == "deadline_ms"
+    cap = SensingOptions(sensing="coupled", integer="exact", deadline_ms=3.6e6)
+    assert cap.deadline_ms == 3.6e6
+    assert JointOptions(deadline_ms=20).deadline_ms == 20.0
+
+
+# -- the search --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("stop_after", [1, 3, 10])
+def test_the_search_returns_its_incumbent_and_a_certificate_at_the_deadline(counting, stop_after):
+    sc = so.Scenario.paper()
+    prog = _hard_program(sc)
+    W = 0.3 * np.eye(4)
+    full = prog.solve(W)
+    assert full.status == "optimal" and full.nodes > 10 + 1
+    # the search reads the clock once before each node: the deadline stops it at node
+    # `stop_after` (the clock reads 0 at this line)
+    counting.calls = 0
+    deadline = clock.now() + stop_after + 0.5
+    res = prog.solve(W, deadline=deadline)
+    assert res.status == "deadline"
+    assert counting.calls == stop_after + 2  # the line above, then one read per node
+    assert res.bound <= full.objective + 1e-9 * abs(full.objective)  # certified lower bound
+    assert res.bound <= res.objective and res.gap == res.objective - res.bound >= 0
+    assert res.objective >= full.objective - 1e-9 * abs(full.objective)
+    assert res.k.min() >= 1 and res.k.max() <= sc.sensing.K
+    np.testing.assert_allclose(res.objective, prog.objective(W, res.k.astype(float) ** 2))
+    assert res.nodes < full.nodes
+
+
+def test_no_deadline_gives_the_same_search():
+    sc = so.Scenario.paper()
+    a = _hard_program(sc).solve(0.3 * np.eye(4))
+    b = _hard_program(sc).solve(0.3 * np.eye(4), deadline=clock.now() + 3600.0)
+    assert a.status == b.status == "optimal"
+    np.testing.assert_array_equal(a.k, b.k)
+    assert (a.objective, a.bound, a.nodes) == (b.objective, b.bound, b.nodes)
+
+
+# -- the planners ------------------------------------------------------------------------------
+
+
+def test_coupled_planner_at_the_deadline_returns_the_incumbent(counting):
+    sc = so.Scenario.paper()
+    # plan() reads the clock (0), the rule (1) and the search before its first node (2)
+    p = so.load_planner("coupled-n10-exact", sc, deadline_ms=1500)
+    plan = p.plan(_belief(sc), 0)
+    assert plan.status == "sensing:deadline"
+    f = plan.info["sensing_objective"]
+    assert plan.bound <= f and plan.gap == pytest.approx(f - plan.bound) and plan.gap >= 0
+    assert np.all(np.isfinite(plan.u))
+    full = so.load_planner("coupled-n10-exact", sc).plan(_belief(sc), 0)
+    assert full.status == "optimal"
+    assert plan.bound <= full.info["sensing_objective"] + 1e-9
+    np.testing.assert_array_equal(plan.u, full.u)  # the control QP is the same
+
+
+def test_coupled_planner_falls_back_to_the_goal_prior_rule(counting):
+    sc = so.Scenario.paper()
+    p = so.load_planner("coupled-n10-exact", sc, deadline_ms=500)  # passed at the rule
+    plan = p.plan(_belief(sc), 0)
+    assert plan.status == "sensing:fallback:deadline"
+    k_star = sc.k_star(1, sc.sensing.K)
+    assert plan.k_next == k_star and np.all(plan.k_sequence == k_star)
+    assert np.all(np.isfinite(plan.u_sequence)) and plan.nodes == 0
+
+
+def test_joint_planner_stops_the_scp_at_the_deadline(counting):
+    sc = so.Scenario.paper().replace(**PATH_LOSS)
+    belief = _belief(sc)
+    free = so.load_planner("joint-n10", sc).plan(belief, 0)
+    assert free.info["scp_iterations"] >= 1
+    # plan() reads the clock (0), the start's rule (1), then before each SCP iteration (2, ..)
+    # and at its sensing block (3): 2500 ms lets one iteration run
+    plan = so.load_planner("joint-n10", sc, deadline_ms=2500).plan(belief, 0)
+    assert plan.status == "deadline" and plan.info["scp_status"] == "deadline"
+    assert plan.info["scp_iterations"] == 1
+    hist = plan.info["scp_objective"]
+    assert len(hist) == 2 and hist[1] <= hist[0] and plan.objective == hist[-1]
+    assert plan.objective >= free.objective - 1e-9 * abs(free.objective)
+    assert np.all(np.isfinite(plan.u_sequence))
+    # 1500 ms: the start alone (control QP + coupled schedule), no iteration
+    start = so.load_planner("joint-n10", sc, deadline_ms=1500).plan(belief, 0)
+    assert start.status == "deadline" and start.info["scp_iterations"] == 0
+    assert start.objective == start.info["scp_objective"][0]
+
+
+def test_joint_planner_falls_back_before_the_start(counting):
+    sc = so.Scenario.paper().replace(**PATH_LOSS)
+    plan = so.load_planner("joint-n10", sc, deadline_ms=500).plan(_belief(sc), 0)
+    assert plan.status == "sensing:fallback:deadline"
+    assert plan.info["scp_status"] == "skipped:sensing:fallback:deadline"
+    assert np.all(plan.k_sequence == sc.k_star(1, sc.sensing.K))
+
+
+@pytest.mark.parametrize(
+    ("name", "scenario"), [("coupled-n10-exact", {}), ("joint-n10", PATH_LOSS)]
+)
+def test_an_unreached_deadline_gives_identical_plans(name, scenario):
+    sc = so.Scenario.paper().replace(**scenario)
+    runs = [
+        simulate(sc, so.load_planner(name, sc, **kw), seed=3, steps=6)
+        for kw in ({}, {"deadline_ms": 3.6e6})
+    ]
+    a, b = runs
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.k, b.k)
+    assert a.total_cost == b.total_cost
+
+
+# -- the fleet ---------------------------------------------------------------------------------
+
+
+def _fleet_planner(fl, **kw):
+    return so.load_planner("fleet-coupled-exact", fl, control="efe-one-step", integer="exact", **kw)
+
+
+def test_fleet_search_at_the_deadline_and_its_fallbacks(monkeypatch):
+    fl = load_fleet("fleet-4", K=16, slot_budget=20, uavs=3)
+    beliefs = [_belief(sc, 0.3 + 0.1 * i) for i, sc in enumerate(fl.uavs)]
+    p = _fleet_planner(fl, deadline_ms=500)
+    # the deadline has passed at the allocation, before any plan: the equal split
+    t = iter(np.arange(1000.0))
+    monkeypatch.setattr(clock, "now", lambda: float(next(t)))
+    first = p.plan(beliefs, 0)
+    assert first.status == "sensing:fallback:deadline"
+    cols = [equal_split(3, 20, 16, 1 + tau) for tau in range(p.horizon)]
+    np.testing.assert_array_equal(first.k_schedule, np.stack(cols, axis=1))
+    # with the search run (no deadline reached), then a deadline passed: the last schedule
+    # shifted by one slot
+    monkeypatch.setattr(clock, "now", lambda: 0.0)
+    second = p.plan(beliefs, 1)
+    assert not second.status.startswith("sensing:fallback")
+    t = iter(np.arange(1000.0))
+    monkeypatch.setattr(clock, "now", lambda: float(next(t)))
+    third = p.plan(beliefs, 2)
+    assert third.status == "sensing:fallback:deadline"
+    shifted = np.hstack([second.k_schedule[:, 1:], second.k_schedule[:, -1:]])
+    np.testing.assert_array_equal(third.k_schedule, shifted)
+    assert np.all(third.k_schedule.sum(axis=0) <= 20)
+
+
+def test_fleet_search_returns_its_incumbent_at_the_deadline(monkeypatch):
+    fl = load_fleet("fleet-4", K=16, slot_budget=20, uavs=3)
+    beliefs = [_belief(sc, 0.3 + 0.1 * i) for i, sc in enumerate(fl.uavs)]
+    free = _fleet_planner(fl).plan(beliefs, 0)
+    assert free.status == "optimal" and free.nodes > 2
+    c = CountingClock()
+    monkeypatch.setattr(clock, "now", c)
+    # plan() reads 0, the allocation 1; the search stops at its first node check (>= 1.5)
+    plan = _fleet_planner(fl, deadline_ms=1500).plan(beliefs, 0)
+    assert plan.status == "sensing:deadline"
+    assert plan.bound <= plan.objective and plan.bound <= free.objective + 1e-9
+    assert plan.objective >= free.objective - 1e-9 * abs(free.objective)
+    assert np.all(plan.k.sum() <= 20)
+
+
+def test_fleet_closed_loop_with_an_unreached_deadline_is_unchanged():
+    fl = load_fleet("fleet-4", K=16, slot_budget=20, uavs=3)
+    a = simulate_fleet(fl, _fleet_planner(fl), seed=2, steps=4)
+    b = simulate_fleet(fl, _fleet_planner(fl, deadline_ms=3.6e6), seed=2, steps=4)
+    np.testing.assert_array_equal(a.k, b.k)
+    assert a.total_cost == b.total_cost
