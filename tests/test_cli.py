@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -245,6 +246,48 @@ def test_bench_rejects_bad_arguments(tmp_path, capsys):
     assert run_cli("bench", "--scenario", "atlantis", "--out", tmp_path / "b.json") == 2
     assert "atlantis" in capsys.readouterr().err
     assert not (tmp_path / "b.json").exists()
+
+
+def _gone(pid) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_bench_under_load_records_it_and_stops_the_busy_processes(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ("bench", "--planners", "aif-one-step", "--steps", 5, "--load", 1, "--out", out)
+    assert run_cli(*args) == 0
+    doc = json.loads(out.read_text())
+    assert doc["load"] == 1 and len(doc["load_pids"]) == 1
+    assert all(_gone(pid) for pid in doc["load_pids"])
+    assert doc["rows"][0]["plan_ms"]["p99"] >= doc["rows"][0]["plan_ms"]["median"]
+
+
+def test_bench_load_is_validated(tmp_path, capsys):
+    too_many = 4 * (os.cpu_count() or 1) + 1
+    for load in (-1, too_many):
+        assert run_cli("bench", "--load", load, "--out", tmp_path / "b.json") == 2
+        err = capsys.readouterr().err
+        assert "field '--load'" in err and "4 per core" in err
+    assert run_cli("bench", "--load", 1, "--compare", "--out", tmp_path / "b.json") == 2
+    assert "field '--load'" in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError])
+def test_busy_processes_are_stopped_on_an_error_or_ctrl_c(error):
+    from scc_opt.bench.load import busy_processes
+
+    seen = []
+    with pytest.raises(error):
+        with busy_processes(2) as pids:
+            seen += pids
+            assert not any(_gone(pid) for pid in pids)
+            raise error()
+    assert len(seen) == 2 and all(_gone(pid) for pid in seen)
 
 
 _TINY_FLEET_BENCH = ("--fleet", "fleet-4", "--uavs", 1, "--planners", "fleet-equal", "--steps", 3)
