@@ -87,26 +87,67 @@ def test_a_deadline_only_where_it_is_read():
 # -- the search --------------------------------------------------------------------------------
 
 
+class SetClock:
+    """``now()`` returns ``t``, which the test moves."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture
+def manual(monkeypatch):
+    c = SetClock()
+    monkeypatch.setattr(clock, "now", c)
+    return c
+
+
 @pytest.mark.parametrize("stop_after", [1, 3, 10])
-def test_the_search_returns_its_incumbent_and_a_certificate_at_the_deadline(counting, stop_after):
+def test_the_search_returns_its_incumbent_and_a_certificate_at_the_deadline(
+    manual, monkeypatch, stop_after
+):
     sc = so.Scenario.paper()
     prog = _hard_program(sc)
     W = 0.3 * np.eye(4)
     full = prog.solve(W)
     assert full.status == "optimal" and full.nodes > 10 + 1
-    # the search reads the clock once before each node: the deadline stops it at node
-    # `stop_after` (the clock reads 0 at this line)
-    counting.calls = 0
-    deadline = clock.now() + stop_after + 0.5
-    res = prog.solve(W, deadline=deadline)
+    # the deadline passes during the relaxation of node `stop_after` (the root is node 0)
+    relax, calls = prog._relax, []
+
+    def counted(*args):
+        calls.append(1)
+        if len(calls) > stop_after:
+            manual.t = 10.0
+        return relax(*args)
+
+    monkeypatch.setattr(prog, "_relax", counted)
+    res = prog.solve(W, deadline=1.0)
     assert res.status == "deadline"
-    assert counting.calls == stop_after + 2  # the line above, then one read per node
+    # the expansion under way finishes (its siblings' relaxations stop at their first
+    # Newton iteration), then no node is expanded
+    assert stop_after + 1 <= len(calls) <= stop_after + 3
     assert res.bound <= full.objective + 1e-9 * abs(full.objective)  # certified lower bound
     assert res.bound <= res.objective and res.gap == res.objective - res.bound >= 0
     assert res.objective >= full.objective - 1e-9 * abs(full.objective)
     assert res.k.min() >= 1 and res.k.max() <= sc.sensing.K
     np.testing.assert_allclose(res.objective, prog.objective(W, res.k.astype(float) ** 2))
     assert res.nodes < full.nodes
+
+
+def test_a_relaxation_stopped_at_the_deadline_keeps_a_certificate(counting):
+    sc = so.Scenario.paper()
+    W = 0.3 * np.eye(4)
+    for budget in (None, 60):
+        prog = CoupledSensing(sc, 8, integer="round", budget=budget)
+        full = prog.solve(W)
+        counting.calls = 0
+        res = prog.solve(W, deadline=1.5)  # the Newton iterations stop at their second
+        assert res.status == "deadline" and full.status == "optimal"
+        assert res.bound <= full.bound + 1e-12 * abs(full.bound)
+        assert res.bound <= res.objective and np.all(np.isfinite(res.k))
+        assert budget is None or res.k.sum() <= budget
 
 
 def test_no_deadline_gives_the_same_search():
@@ -146,22 +187,40 @@ def test_coupled_planner_falls_back_to_the_goal_prior_rule(counting):
     assert np.all(np.isfinite(plan.u_sequence)) and plan.nodes == 0
 
 
-def test_joint_planner_stops_the_scp_at_the_deadline(counting):
+def test_joint_planner_stops_the_scp_at_the_deadline(manual, monkeypatch):
     sc = so.Scenario.paper().replace(**PATH_LOSS)
     belief = _belief(sc)
     free = so.load_planner("joint-n10", sc).plan(belief, 0)
     assert free.info["scp_iterations"] >= 1
-    # plan() reads the clock (0), the start's rule (1), then before each SCP iteration (2, ..)
-    # and at its sensing block (3): 2500 ms lets one iteration run
-    plan = so.load_planner("joint-n10", sc, deadline_ms=2500).plan(belief, 0)
+    # the deadline passes in the first SCP iteration's control block: its sensing block
+    # cannot run, the SCP stops with the control step (accepted only if F decreased)
+    p = so.load_planner("joint-n10", sc, deadline_ms=1000)
+    linear = p.linear_term
+
+    def late(*args):
+        manual.t = 10.0
+        return linear(*args)
+
+    monkeypatch.setattr(p, "linear_term", late)
+    plan = p.plan(belief, 0)
     assert plan.status == "deadline" and plan.info["scp_status"] == "deadline"
     assert plan.info["scp_iterations"] == 1
     hist = plan.info["scp_objective"]
     assert len(hist) == 2 and hist[1] <= hist[0] and plan.objective == hist[-1]
     assert plan.objective >= free.objective - 1e-9 * abs(free.objective)
     assert np.all(np.isfinite(plan.u_sequence))
-    # 1500 ms: the start alone (control QP + coupled schedule), no iteration
-    start = so.load_planner("joint-n10", sc, deadline_ms=1500).plan(belief, 0)
+    # passed before the first iteration (after the start): the start alone
+    manual.t = 0.0
+    p = so.load_planner("joint-n10", sc, deadline_ms=1000)
+    decide = p.rule.decide
+
+    def slow_start(*args, **kw):
+        out = decide(*args, **kw)
+        manual.t = 10.0
+        return out
+
+    monkeypatch.setattr(p.rule, "decide", slow_start)
+    start = p.plan(belief, 0)
     assert start.status == "deadline" and start.info["scp_iterations"] == 0
     assert start.objective == start.info["scp_objective"][0]
 

@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ...core import clock
 from .certificate import linear_lower_bound
 from .information import Chords, CovarianceObjective
 
@@ -49,11 +50,15 @@ def budget_secant(kl, kh, budget):
     return c, r
 
 
-def newton_box(obj: CovarianceObjective, W, s0, lo, hi, rtol, lin=None, max_iter=80, sep=None):
+def newton_box(
+    obj: CovarianceObjective, W, s0, lo, hi, rtol, lin=None, max_iter=80, sep=None, deadline=None
+):
     """Projected Newton for ``min f(s) + lin's`` on ``lo <= s <= hi``.
 
     Returns ``(s, f, g, H_free, free)`` with ``f, g`` of ``f`` alone (no ``lin``); stops when
-    the box certificate's gap is below ``rtol * (1 + |f|)``.
+    the box certificate's gap is below ``rtol * (1 + |f|)``, or at ``deadline`` (an absolute
+    :func:`~scc_opt.core.clock.now` time) with ``f, g`` at the current point (the
+    certificate is valid at any point, only less tight).
     """
     N = obj.N
     lin = np.zeros(N) if lin is None else lin
@@ -70,6 +75,8 @@ def newton_box(obj: CovarianceObjective, W, s0, lo, hi, rtol, lin=None, max_iter
         H[np.ix_(nonfixed, nonfixed)] = Hn
         free = ~fixed
         if gap <= rtol * (1.0 + abs(fl)):
+            break
+        if deadline is not None and clock.now() >= deadline:
             break
         hd = np.maximum(np.diag(H), 1e-300)
         pg = np.abs(s - np.clip(s - gl / hd, lo, hi))
@@ -124,21 +131,28 @@ def newton_relax(
     budget: float | None = None,
     s0=None,
     sep: Chords | None = None,
+    deadline: float | None = None,
 ):
-    """The relaxation on the node ``[kl, kh]`` -> :class:`Relaxation` (no timing)."""
+    """The relaxation on the node ``[kl, kh]`` -> :class:`Relaxation` (no timing); at the
+    ``deadline`` the Newton iterations stop where they are (status ``"deadline"``, the
+    certificate at that point)."""
+    stopped = deadline is not None
     lo, hi = kl**2, kh**2
     if s0 is None:
         s0 = np.full(obj.N, obj.beta / obj.alpha)
     if budget is None:
-        s, f, g, _, _ = newton_box(obj, W, s0, lo, hi, rtol, sep=sep)
-        return Relaxation(s, linear_lower_bound(f, g, s, lo, hi), "optimal")
+        s, f, g, _, _ = newton_box(obj, W, s0, lo, hi, rtol, sep=sep, deadline=deadline)
+        status = "deadline" if stopped and clock.now() >= deadline else "optimal"
+        return Relaxation(s, linear_lower_bound(f, g, s, lo, hi), status)
     c, r = budget_secant(kl, kh, budget)
     if r < c @ lo - 1e-12 * max(1.0, abs(r)):
         return Relaxation(np.clip(s0, lo, hi), math.inf, "infeasible")
-    s, f, g, Hf, free = newton_box(obj, W, s0, lo, hi, rtol, sep=sep)
+    s, f, g, Hf, free = newton_box(obj, W, s0, lo, hi, rtol, sep=sep, deadline=deadline)
     viol = c @ s - r
     mu, mu_lo, mu_hi = 0.0, 0.0, math.inf
     for _ in range(60):
+        if stopped and clock.now() >= deadline:
+            break
         if viol <= 1e-10 * max(1.0, abs(r)):
             if mu == 0.0:
                 break
@@ -158,6 +172,9 @@ def newton_relax(
             else:
                 mu_new = 0.5 * (mu_lo + mu_hi)
         mu = mu_new
-        s, f, g, Hf, free = newton_box(obj, W, s, lo, hi, rtol, lin=mu * c, sep=sep)
+        s, f, g, Hf, free = newton_box(
+            obj, W, s, lo, hi, rtol, lin=mu * c, sep=sep, deadline=deadline
+        )
         viol = c @ s - r
-    return Relaxation(s, linear_lower_bound(f, g, s, lo, hi, c, r), "optimal")
+    status = "deadline" if stopped and clock.now() >= deadline else "optimal"
+    return Relaxation(s, linear_lower_bound(f, g, s, lo, hi, c, r), status)

@@ -276,13 +276,15 @@ class CoupledSensing:
             s0 = self._check_s(s0)
         return self._relax(W, kl, kh, backend, s0)
 
-    def _newton(self, W, kl, kh, s0):
+    def _newton(self, W, kl, kh, s0, deadline=None):
         # chords tighten integer searches; "relaxed" asks for the continuous relaxation itself
         obj = self.objective_model
         sep = obj.chords(kl, kh) if self.chords and self.integer != "relaxed" else None
-        return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep)
+        if deadline is None:
+            return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep)
+        return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep, deadline)
 
-    def _relax(self, W, kl, kh, backend, s0):
+    def _relax(self, W, kl, kh, backend, s0, deadline=None):
         if self.budget is not None and kl.sum() > self.budget + 1e-12 * self.budget:
             return Relaxation(kl**2, math.inf, "infeasible", 0.0)
         if backend == "clarabel" and np.any(kh > kl):
@@ -298,17 +300,17 @@ class CoupledSensing:
                 # only convexity certificates are certified bounds; polish s by the Newton
                 # iteration started at the conic point and keep the larger certificate
                 t0 = time.perf_counter()
-                s_p, lb_p, st_p, _ = self._newton(W, kl, kh, s)
+                s_p, lb_p, st_p, _ = self._newton(W, kl, kh, s, deadline)
                 dt += time.perf_counter() - t0
                 if st_p == "optimal" and lb_p > lb:
                     return Relaxation(s_p, lb_p, "optimal", dt)
                 return Relaxation(s, lb, "optimal", dt)
             self.fallbacks += 1
             t0 = time.perf_counter()
-            s, lb, st, _ = self._newton(W, kl, kh, s0)
+            s, lb, st, _ = self._newton(W, kl, kh, s0, deadline)
             return Relaxation(s, lb, f"{status}_riccati_fallback", dt + time.perf_counter() - t0)
         t0 = time.perf_counter()
-        s, lb, st, _ = self._newton(W, kl, kh, s0)
+        s, lb, st, _ = self._newton(W, kl, kh, s0, deadline)
         return Relaxation(s, lb, st, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ integer search
@@ -332,7 +334,9 @@ class CoupledSensing:
         planned trajectory for this solve (:meth:`set_channel`); otherwise the channel set
         last is used. ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time) stops
         the branch and bound of ``integer = "exact"`` with its incumbent and certified bound
-        (status ``"deadline"``); the root relaxation and its rounding always run."""
+        (status ``"deadline"``), and the Newton iterations of a relaxation where they are
+        (their certificate holds at any point); the root's rounding always runs, so there is
+        always an incumbent."""
         if info_coeff is not None or aoa_variance is not None:
             self.set_channel(info_coeff, aoa_variance)
         W = self._check_W(W)
@@ -341,7 +345,9 @@ class CoupledSensing:
         N = self.N
         kl0 = np.full(N, float(self.k_min))
         kh0 = np.full(N, float(self.k_max))
-        s_root, root_lb, root_status, solve_time = self._relax(W, kl0, kh0, self.relaxation, None)
+        s_root, root_lb, root_status, solve_time = self._relax(
+            W, kl0, kh0, self.relaxation, None, deadline
+        )
 
         def result(k, fk, bound, status, nodes, solve_time, s=None):
             if s is None:  # an integer schedule
@@ -383,7 +389,7 @@ class CoupledSensing:
             kh0,
             (s_root, root_lb),
             (k, fk),
-            lambda kl, kh, s: self._relax(W, kl, kh, self.relaxation, s),
+            lambda kl, kh, s: self._relax(W, kl, kh, self.relaxation, s, deadline),
             evaluate,
             repair,
             self.coupling,
