@@ -258,7 +258,8 @@ def _fleet_planner(fl, **kw):
 def test_fleet_search_at_the_deadline_and_its_fallbacks(monkeypatch):
     fl = load_fleet("fleet-4", K=16, slot_budget=20, uavs=3)
     beliefs = [_belief(sc, 0.3 + 0.1 * i) for i, sc in enumerate(fl.uavs)]
-    p = _fleet_planner(fl, deadline_ms=500)
+    p = _fleet_planner(fl, deadline_ms=500, horizon=3)
+    assert p.horizon == 3
     # the deadline has passed at the allocation, before any plan: the equal split
     t = iter(np.arange(1000.0))
     monkeypatch.setattr(clock, "now", lambda: float(next(t)))
@@ -278,6 +279,10 @@ def test_fleet_search_at_the_deadline_and_its_fallbacks(monkeypatch):
     shifted = np.hstack([second.k_schedule[:, 1:], second.k_schedule[:, -1:]])
     np.testing.assert_array_equal(third.k_schedule, shifted)
     assert np.all(third.k_schedule.sum(axis=0) <= 20)
+    # a second fallback in a row shifts the fallback applied last
+    fourth = p.plan(beliefs, 3)
+    assert fourth.status == "sensing:fallback:deadline"
+    np.testing.assert_array_equal(fourth.k_schedule, np.hstack([shifted[:, 1:], shifted[:, -1:]]))
 
 
 def test_fleet_search_returns_its_incumbent_at_the_deadline(monkeypatch):

@@ -281,7 +281,7 @@ class FleetCoupled(FleetPlanner):
     def _fallback(self, step):
         """The allocation when the deadline passed before the search: the last schedule
         shifted by one slot, or the equal split before any."""
-        k = self.program.previous_shifted()
+        k = self.program.shift_previous()
         if k is None:
             fl = self.fleet
             cols = [

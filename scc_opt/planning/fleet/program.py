@@ -191,12 +191,14 @@ class FleetSensing(FleetRelaxations):
         self._price_cache.clear()
         self._points = []
 
-    def previous_shifted(self) -> np.ndarray | None:
+    def shift_previous(self) -> np.ndarray | None:
         """The last schedule (M, N) shifted by one slot, its last slot repeated (every slot
-        meets the budget rows, as the last plan's did), or None before the first solve."""
+        meets the budget rows, as the last plan's did), kept as the last schedule; None
+        before the first solve."""
         if self._prev is None:
             return None
-        return np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).astype(int)
+        self._prev = np.hstack([self._prev[:, 1:], self._prev[:, -1:]]).astype(int)
+        return self._prev.copy()
 
     # ------------------------------------------------------------------ evaluation
     def set_info_coeffs(self, a) -> None:
