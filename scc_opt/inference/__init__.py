@@ -7,6 +7,16 @@ design.md, section "Inference". :class:`Belief` is the validated Gaussian poster
 :class:`MapBelief`, its update (exported as :func:`update_map`) and the information gain.
 """
 
+from ..core.gaussian import (
+    innovation_nis,
+    measurement_update,
+    posterior_covariance,
+    predict,
+    selected_rows,
+    selection_index,
+    update,
+    update_selected,
+)
 from .channel_map import (
     MapBelief,
     expected_inverse_gain,
@@ -17,19 +27,7 @@ from .channel_map import (
     reading_variance,
 )
 from .channel_map import update as update_map
-from .kalman import (
-    Belief,
-    free_energy,
-    gaussian_vfe,
-    innovation_nis,
-    measurement_update,
-    posterior_covariance,
-    predict,
-    selected_rows,
-    selection_index,
-    update,
-    update_selected,
-)
+from .kalman import Belief, free_energy, gaussian_vfe
 
 __all__ = [
     "Belief",

@@ -24,33 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import ConfigError
-from ..core.gaussian import (
-    LOG_2PI,
-    innovation_nis,
-    measurement_update,
-    posterior_covariance,
-    predict,
-    selected_rows,
-    selection_index,
-    update,
-    update_selected,
-)
+from ..core.gaussian import LOG_2PI
 from ..core.validation import MAX_MAGNITUDE, SYMMETRY_RTOL, frozen_array
 from ..model.dims import NX
 
-__all__ = [
-    "Belief",
-    "predict",
-    "update",
-    "update_selected",
-    "selected_rows",
-    "selection_index",
-    "measurement_update",
-    "innovation_nis",
-    "free_energy",
-    "gaussian_vfe",
-    "posterior_covariance",
-]
+__all__ = ["Belief", "free_energy", "gaussian_vfe"]
 
 
 @dataclass(frozen=True, eq=False)
