@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["now", "passed"]
+__all__ = ["now", "after", "passed"]
 
 
 def now() -> float:
     """Seconds on the monotonic clock the deadlines are absolute times of."""
     return time.perf_counter()
+
+
+def after(ms: float | None) -> float | None:
+    """The absolute deadline ``ms`` milliseconds from :func:`now`, or None when ``ms`` is."""
+    return None if ms is None else now() + 1e-3 * ms
 
 
 def passed(deadline: float | None) -> bool:

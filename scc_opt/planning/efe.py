@@ -86,8 +86,7 @@ class EFEPlanner(QPPlanner):
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)
-        ms = self.options.deadline_ms
-        deadline = None if ms is None else clock.now() + 1e-3 * ms
+        deadline = clock.after(self.options.deadline_ms)
         with np.errstate(all="ignore"):  # overflow shows as a (fallback) status, not a warning
             res = self.control.solve(belief, step, silence=False)
             dec = self.rule.decide(belief.cov, res.mean, deadline=deadline)

@@ -240,7 +240,7 @@ class JointPlanner(QPPlanner):
         delta = o.trust_region
         status, nqp, nsens, accepted = "max_iter", 0, 0, None
         for _ in range(o.scp_max_iter if max_iter is None else max_iter):
-            if deadline is not None and clock.now() >= deadline:
+            if clock.passed(deadline):
                 status = "deadline"
                 break
             F_start = F
@@ -292,7 +292,7 @@ class JointPlanner(QPPlanner):
         step = self.check_inputs(belief, step)
         o = self.options
         t0 = time.perf_counter()
-        deadline = None if o.deadline_ms is None else clock.now() + 1e-3 * o.deadline_ms
+        deadline = clock.after(o.deadline_ms)
         m, W = belief.mean, belief.cov
         u_prev = self.control.u_prev.copy()
         res = self.control.solve(belief, step)

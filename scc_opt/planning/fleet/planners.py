@@ -273,8 +273,7 @@ class FleetCoupled(FleetPlanner):
         self._deadline = None
 
     def plan(self, beliefs, step: int) -> FleetPlan:
-        ms = self.options.deadline_ms
-        self._deadline = None if ms is None else clock.now() + 1e-3 * ms
+        self._deadline = clock.after(self.options.deadline_ms)
         return super().plan(beliefs, step)
 
     def _fallback(self, step):
@@ -310,7 +309,7 @@ class FleetCoupled(FleetPlanner):
 
     def allocate(self, beliefs, plans, step):
         deadline = self._deadline
-        if deadline is not None and clock.now() >= deadline:
+        if clock.passed(deadline):
             return self._fallback(step)
         self.program.set_info_coeffs(self._info_coeffs(plans))
         with np.errstate(all="ignore"):

@@ -253,7 +253,7 @@ class FleetSensing(FleetRelaxations):
         ks, obj, bound, nodes, secs, status = [], 0.0, 0.0, 0, 0.0, "optimal"
         for i, sub in enumerate(self._subs):
             left = self.time_limit_s - (time.perf_counter() - t_start)
-            if left <= 0 or (deadline is not None and clock.now() >= deadline):
+            if left <= 0 or clock.passed(deadline):
                 return None
             sub.time_limit_s = left
             sub.set_info_coeffs([self.obj.a[i]])

@@ -97,7 +97,7 @@ def branch_and_bound(
         if time.perf_counter() - t_start > time_limit_s:
             status = "time_limit"
             break
-        if deadline is not None and clock.now() >= deadline:
+        if clock.passed(deadline):
             status = "deadline"
             break
         heapq.heappop(heap)

@@ -76,7 +76,7 @@ def newton_box(
         free = ~fixed
         if gap <= rtol * (1.0 + abs(fl)):
             break
-        if deadline is not None and clock.now() >= deadline:
+        if clock.passed(deadline):
             break
         hd = np.maximum(np.diag(H), 1e-300)
         pg = np.abs(s - np.clip(s - gl / hd, lo, hi))

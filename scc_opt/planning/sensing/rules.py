@@ -83,7 +83,7 @@ class CoupledRule:
     def decide(self, W, mean=None, deadline=None) -> SensingDecision:
         """Plan from the posterior covariance ``W`` (4, 4) and the control program's
         planned means ``mu_1..mu_N`` (N, 4), by the absolute ``deadline`` if given."""
-        if deadline is not None and clock.now() >= deadline:
+        if clock.passed(deadline):
             return SensingDecision(self._fallback.decide(W).k, status="fallback:deadline")
         a, f2 = self.channel_along(mean)
         self.program.set_channel(a, f2)
