@@ -17,12 +17,16 @@ from ..core.gaussian import (
     update,
     update_selected,
 )
+from ..model.channel import map_grid
 from .channel_map import (
     MapBelief,
+    clamp_to_grid,
     expected_inverse_gain,
     information_gain,
     information_gain_grad,
-    map_grid,
+    inside_grid,
+    map_prior,
+    planned_cov,
     position_xy,
     reading_variance,
 )
@@ -43,6 +47,10 @@ __all__ = [
     "posterior_covariance",
     "MapBelief",
     "map_grid",
+    "map_prior",
+    "clamp_to_grid",
+    "planned_cov",
+    "inside_grid",
     "position_xy",
     "reading_variance",
     "update_map",

@@ -40,14 +40,17 @@ import numpy as np
 
 from ..core.errors import ConfigError
 from ..core.validation import MAX_MAGNITUDE, as_finite, as_positive, frozen_array
-from ..model.channel import ChannelMap
+from ..model.channel import ChannelMap, map_grid
 
 __all__ = [
     "MapBelief",
-    "map_grid",
     "position_xy",
     "reading_variance",
     "update",
+    "map_prior",
+    "clamp_to_grid",
+    "inside_grid",
+    "planned_cov",
     "information_gain",
     "information_gain_grad",
     "expected_inverse_gain",
@@ -423,31 +426,32 @@ class MapBelief:
         return np.column_stack([np.einsum("pc,pc->p", dwx, m), np.einsum("pc,pc->p", dwy, m)])
 
 
-def map_grid(extent, map_grid_spacing: float):
-    """Nodes covering ``extent = (x0, x1, y0, y1)`` at spacing ``map_grid_spacing`` (m).
+def map_prior(sensing, *, fold_every: int | None = DEFAULT_FOLD_EVERY) -> MapBelief:
+    """The prior belief of a ``channel = "learned"`` :class:`~scc_opt.model.SensingModel`:
+    its grid and prior mean (:attr:`~scc_opt.model.SensingModel.map_nodes`),
+    ``map_prior_std_db`` and ``map_length_scale``."""
+    x, y, mu0 = sensing.map_nodes
+    return MapBelief.prior(
+        x, y, sensing.map_prior_std_db, sensing.map_length_scale, mu0, fold_every=fold_every
+    )
 
-    ``x = x0 + h * (0, 1, ..., ceil((x1 - x0) / h))`` (so the last node is at or just past
-    ``x1``; at least two nodes per axis), likewise ``y``.
 
-    Raises
-    ------
-    ConfigError
-        ``map_grid`` if the spacing is not > 0, ``extent`` if it is not four finite numbers
-        with ``x0 < x1`` and ``y0 < y1``.
-    """
-    h = as_positive("map_grid", map_grid_spacing)
-    e = np.asarray(extent, dtype=float).ravel()
-    if e.size != 4 or not np.all(np.isfinite(e)) or e[1] <= e[0] or e[3] <= e[2]:
-        raise ConfigError(
-            f"expected (x0, x1, y0, y1) with x0 < x1 and y0 < y1, got {extent!r}", "extent"
+def clamp_to_grid(belief: MapBelief, points) -> np.ndarray:
+    """``points`` (P, 2) clamped to the grid (a non-finite coordinate to its first node): a
+    planned position off the grid reads the edge (design.md, "Channel-map learning")."""
+    p = np.array(points, dtype=float).reshape(-1, 2)
+    for c, ax in ((0, belief.x), (1, belief.y)):
+        p[:, c] = np.clip(
+            np.nan_to_num(p[:, c], nan=ax[0], posinf=ax[-1], neginf=ax[0]), ax[0], ax[-1]
         )
-    axes = []
-    for lo, hi in ((e[0], e[1]), (e[2], e[3])):
-        cells = max(1, math.ceil((hi - lo) / h - 1e-9))
-        if cells + 1 > _MAX_NODES:
-            raise ConfigError(f"spacing {h:g} m gives more than {_MAX_NODES} nodes", "map_grid")
-        axes.append(lo + h * np.arange(cells + 1))
-    return axes[0], axes[1]
+    return p
+
+
+def inside_grid(belief: MapBelief, point) -> bool:
+    """True if ``point`` (2,) lies on the grid (edges included)."""
+    X, Y = float(point[0]), float(point[1])
+    x, y = belief.x, belief.y
+    return bool(x[0] <= X <= x[-1] and y[0] <= Y <= y[-1])
 
 
 def position_xy(mean, cov):
@@ -494,7 +498,12 @@ def _k(k, shape=None) -> np.ndarray:
 
 
 def reading_variance(
-    belief: MapBelief, p_hat, P_pos, k, reading_std_db: float = DEFAULT_READING_STD_DB
+    belief: MapBelief,
+    p_hat,
+    P_pos,
+    k,
+    reading_std_db: float = DEFAULT_READING_STD_DB,
+    extra_grad=None,
 ) -> float:
     r"""Variance (dB^2) of a reading attributed to the predicted position ``p_hat``.
 
@@ -515,6 +524,10 @@ def reading_variance(
         Its covariance in ``(X, Y)`` (see :func:`position_xy`), symmetric PSD.
     k : float
         Subcarriers used (> 0).
+    extra_grad : array_like, shape (2,), optional
+        A known part of the reading's slope in ``(X, Y)`` (dB/m) added to ``g``: the
+        path-loss term the closed loop subtracts at ``p_hat`` (design.md, "Channel-map
+        learning").
     """
     s = _reading_std(reading_std_db)
     kk = float(_k(k))
@@ -524,6 +537,8 @@ def reading_variance(
     idx, dwx, dwy = belief.weight_grads(np.asarray(p_hat, dtype=float).reshape(1, 2), "p_hat")
     m = belief.mean[idx[0]]
     g = np.array([dwx[0] @ m, dwy[0] @ m])
+    if extra_grad is not None:
+        g = g + np.asarray(extra_grad, dtype=float).reshape(2)
     return s * s / kk + max(float(g @ P @ g), 0.0)
 
 
@@ -534,6 +549,7 @@ def update(
     z: float,
     k,
     reading_std_db: float = DEFAULT_READING_STD_DB,
+    extra_grad=None,
 ) -> MapBelief:
     r"""The posterior after one SNR-offset reading ``z`` (dB) attributed to ``p_hat``.
 
@@ -557,6 +573,8 @@ def update(
         Subcarriers the reading averaged (> 0).
     reading_std_db : float
         One subcarrier's reading std in dB (> 0).
+    extra_grad : array_like, shape (2,), optional
+        See :func:`reading_variance`.
 
     Returns
     -------
@@ -564,7 +582,7 @@ def update(
         A new belief; ``belief`` is unchanged.
     """
     z = as_finite("z", z)
-    r = reading_variance(belief, p_hat, P_pos, k, reading_std_db)
+    r = reading_variance(belief, p_hat, P_pos, k, reading_std_db, extra_grad)
     idx, w = belief.weights(np.asarray(p_hat, dtype=float).reshape(1, 2), "p_hat")
     idx, w = idx[0], w[0]
     c = belief._base_rows(idx, w)
@@ -633,6 +651,20 @@ def _planned(belief: MapBelief, positions, k, reading_std_db):
     A = np.einsum("ta,tas->ts", w, SH)
     A = 0.5 * (A + A.T)
     return P, idx, SH, A, s * s / kk, kk
+
+
+def planned_cov(belief: MapBelief, positions) -> np.ndarray:
+    """``A = H Sigma H'`` (N, N): the posterior covariance of the offsets at the planned
+    ``positions`` (N, 2), inside the grid (what the epistemic term of the planners needs;
+    ``O(N^2 (m + 16))``)."""
+    P = np.asarray(positions, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 1:
+        raise ConfigError(f"expected planned positions (N, 2), got shape {P.shape}", "positions")
+    N = P.shape[0]
+    idx, w = belief.weights(P, "positions")
+    S = belief.cov_block(idx.ravel(), idx.ravel()).reshape(N, 4, N, 4)
+    A = np.einsum("ta,tasb,sb->ts", w, S, w)
+    return 0.5 * (A + A.T)
 
 
 def information_gain(

@@ -31,11 +31,18 @@ import numpy as np
 
 from ..core.errors import ConfigError
 from ..core.tomlio import read_toml
-from ..core.validation import as_numeric_array, frozen_array
+from ..core.validation import as_numeric_array, as_positive, frozen_array
 
-__all__ = ["ChannelMap", "load_channel_map", "CHANNELS", "RHO_CLAMP", "MAX_OFFSET_DB"]
+__all__ = [
+    "ChannelMap",
+    "load_channel_map",
+    "map_grid",
+    "CHANNELS",
+    "RHO_CLAMP",
+    "MAX_OFFSET_DB",
+]
 
-CHANNELS = ("constant", "path-loss", "map")
+CHANNELS = ("constant", "path-loss", "map", "learned")
 #: The path-loss range is clamped to ``[1e-2, 1e2] * ref_range`` (design.md, "Channel
 #: models"): a UAV at the base station or 1e50 m away meets a finite SNR.
 RHO_CLAMP = (1e-2, 1e2)
@@ -81,6 +88,17 @@ class ChannelMap:
         object.__setattr__(self, "x", frozen_array(x))
         object.__setattr__(self, "y", frozen_array(y))
         object.__setattr__(self, "offset_db", frozen_array(o))
+
+    @classmethod
+    def trusted(cls, x: np.ndarray, y: np.ndarray, offset_db: np.ndarray, source=None):
+        """A map from arrays already checked (finite, increasing axes, shape ``(ny, nx)``):
+        the belief's posterior-mean map of every step, built without re-validating
+        (design.md, "Channel-map learning")."""
+        new = object.__new__(cls)
+        for name, v in (("x", x), ("y", y), ("offset_db", offset_db)):
+            object.__setattr__(new, name, frozen_array(np.asarray(v, dtype=float)))
+        object.__setattr__(new, "source", source)
+        return new
 
     @cached_property
     def _spline(self):
@@ -209,3 +227,30 @@ def path_loss_gain(rho, ref_range: float, exponent: float):
     gain = (ref_range / rc) ** exponent
     dgain = np.where((rho >= lo) & (rho <= hi), -exponent * gain / rc, 0.0)
     return gain, dgain
+
+
+def map_grid(extent, map_grid_spacing: float):
+    """Nodes covering ``extent = (x0, x1, y0, y1)`` at spacing ``map_grid_spacing`` (m).
+
+    ``x = x0 + h * (0, 1, ..., ceil((x1 - x0) / h))`` (so the last node is at or just past
+    ``x1``; at least two nodes per axis), likewise ``y``.
+
+    Raises
+    ------
+    ConfigError
+        ``map_grid`` if the spacing is not > 0, ``extent`` if it is not four finite numbers
+        with ``x0 < x1`` and ``y0 < y1``.
+    """
+    h = as_positive("map_grid", map_grid_spacing)
+    e = np.asarray(extent, dtype=float).ravel()
+    if e.size != 4 or not np.all(np.isfinite(e)) or e[1] <= e[0] or e[3] <= e[2]:
+        raise ConfigError(
+            f"expected (x0, x1, y0, y1) with x0 < x1 and y0 < y1, got {extent!r}", "extent"
+        )
+    axes = []
+    for lo, hi in ((e[0], e[1]), (e[2], e[3])):
+        cells = max(1, math.ceil((hi - lo) / h - 1e-9))
+        if cells + 1 > _MAX_NODES:
+            raise ConfigError(f"spacing {h:g} m gives more than {_MAX_NODES} nodes", "map_grid")
+        axes.append(lo + h * np.arange(cells + 1))
+    return axes[0], axes[1]

@@ -17,6 +17,7 @@ read-only copies.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -127,6 +128,8 @@ class Scenario:
                 gate = as_probability("gate_prob", self.gate_prob)
                 _set(self, "gate_prob", gate if gate > 0 else None)  # 0: no gate
             self._check_numerics()
+            if self.sensing.channel == "learned":
+                self._check_map_covers()
 
     def _check_numerics(self) -> None:
         """Refuse a model whose derived quantities overflow or underflow (see Raises)."""
@@ -210,10 +213,51 @@ class Scenario:
             return 1.0, 1.0
         n = sens.path_loss_exponent
         g_lo, g_hi = RHO_CLAMP[1] ** -n, RHO_CLAMP[0] ** -n
-        if sens.channel == "map":
-            o_lo, o_hi = sens.channel_map.range_db
+        cmap = sens.truth_map
+        if cmap is not None:
+            o_lo, o_hi = cmap.range_db
+            if sens.channel == "learned":  # the belief's mean map: the prior's +-8 std too
+                o_lo = min(o_lo, -8 * sens.map_prior_std_db)
+                o_hi = max(o_hi, 8 * sens.map_prior_std_db)
             g_lo, g_hi = g_lo * 10 ** (o_lo / 10), g_hi * 10 ** (o_hi / 10)
         return g_lo, g_hi
+
+    def _check_map_covers(self) -> None:
+        """``channel = "learned"``: the belief's grid must hold the desired path and ``x0``
+        (readings are attributed to positions on it; design.md, "Channel-map learning")."""
+        x, y, _ = self.sensing.map_nodes
+        xd = np.vstack([self.x0[None, :], self.desired(np.arange(self.steps + 1))])
+        X, Y = xd[:, 0] * np.cos(xd[:, 1]), xd[:, 0] * np.sin(xd[:, 1])
+        out = (X < x[0]) | (X > x[-1]) | (Y < y[0]) | (Y > y[-1])
+        if np.any(out):
+            t = int(np.argmax(out))
+            what = "x0" if t == 0 else f"the desired position at step {t - 1}"
+            raise ConfigError(
+                f"the map belief's grid [{x[0]:g}, {x[-1]:g}] x [{y[0]:g}, {y[-1]:g}] m does not"
+                f" cover the flight: {what} is at ({X[t]:.4g}, {Y[t]:.4g}) m (widen map_extent"
+                " or use a larger map)",
+                field="map_extent",
+            )
+
+    def known_map(self) -> Scenario:
+        """The scenario as an oracle base station sees it (:meth:`SensingModel.known_map`:
+        the true map of ``channel = "learned"``); otherwise the scenario itself."""
+        if self.sensing.channel != "learned":
+            return self
+        view = copy.copy(self)
+        object.__setattr__(view, "sensing", self.sensing.known_map())
+        return view
+
+    def believed(self, offset_db=None) -> Scenario:
+        """The scenario as the base station sees it: with ``channel = "learned"`` its sensing
+        is :meth:`SensingModel.believed` (the belief's mean map; default the prior mean),
+        the rest shared; otherwise the scenario itself. Not re-validated: the offsets come
+        from the belief."""
+        if self.sensing.channel != "learned":
+            return self
+        view = copy.copy(self)
+        object.__setattr__(view, "sensing", self.sensing.believed(offset_db))
+        return view
 
     # -- named scenarios ---------------------------------------------------------------
     @classmethod
@@ -288,6 +332,14 @@ SCENARIO_OVERRIDES: dict[str, tuple[str | None, str]] = {
     "dropout_prob": ("sensing", "dropout_prob"),
     "outlier_prob": ("sensing", "outlier_prob"),
     "outlier_scale": ("sensing", "outlier_scale"),
+    "true_map": ("sensing", "true_map"),
+    "map_prior_std_db": ("sensing", "map_prior_std_db"),
+    "map_length_scale": ("sensing", "map_length_scale"),
+    "map_grid": ("sensing", "map_grid"),
+    "map_extent": ("sensing", "map_extent"),
+    "prior_map": ("sensing", "prior_map"),
+    "snr_reading_std_db": ("sensing", "snr_reading_std_db"),
+    "map_filter": ("sensing", "map_filter"),
     "K": ("sensing", "K"),
     "bandwidth_hz": ("sensing", "bandwidth_hz"),
     "sigma_theta_deg": ("sensing", "sigma_theta_deg"),
@@ -310,7 +362,7 @@ SCENARIO_NAMES = {"paper": Scenario.paper, "paper-as-written": Scenario.paper_as
 
 
 #: Scenario keys that name a file, resolved relative to the file that names them.
-PATH_KEYS = ("channel_map",)
+PATH_KEYS = ("channel_map", "true_map", "prior_map")
 
 
 def resolve_paths(overrides: dict[str, Any], base_dir: Path | None) -> dict[str, Any]:

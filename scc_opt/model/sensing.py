@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -21,9 +23,27 @@ from ..core.validation import (
     as_probability,
 )
 from ..core.validation import set_field as _set
-from .channel import CHANNELS, ChannelMap, load_channel_map, path_loss_gain
+from .channel import CHANNELS, ChannelMap, load_channel_map, map_grid, path_loss_gain
 from .dims import SPEED_OF_LIGHT
 from .dynamics import Dynamics
+
+#: How the filter uses the map belief (design.md, "Channel-map learning").
+MAP_FILTERS = ("expected", "mean")
+#: Largest number of nodes of the belief's grid (its covariance is dense after a fold).
+MAX_MAP_NODES = 10_000
+
+
+def _map_or_none(key: str, value):
+    """A :class:`ChannelMap` from a path (or the map itself, or None), errors naming
+    ``key`` (or the map file and its field)."""
+    if value is None or isinstance(value, ChannelMap):
+        return value
+    try:
+        return load_channel_map(as_path(key, value))
+    except ConfigError as exc:
+        if exc.source:  # the map file's own error: name the file and its field
+            raise
+        raise ConfigError(exc.reason, field=key) from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +89,28 @@ class SensingModel:
     outlier_scale : float
         The outliers' standard-deviation multiplier, in ``[1, MAX_OUTLIER_SCALE]`` (1e6).
         Default 1.
+    true_map : ChannelMap or path, optional
+        ``channel = "learned"`` (design.md, "Channel-map learning"): the map the simulation
+        draws the SNR from. The base station never sees it; it holds a belief over the
+        offsets instead, with the keys below.
+    map_prior_std_db : float
+        Prior std of the offset at every node (dB), > 0. Default 6.
+    map_length_scale : float
+        Length scale of the squared-exponential prior kernel (m), > 0. Default 30.
+    map_grid : float, optional
+        Node spacing (m) of the belief's grid over ``map_extent``; default: the grid of
+        ``prior_map`` if given, else of ``true_map`` (its nodes, not its values).
+    map_extent : (x0, x1, y0, y1), optional
+        The area ``map_grid`` covers (m); default the ``true_map``'s.
+    prior_map : ChannelMap or path, optional
+        The prior mean (its offsets at the nodes); default zero.
+    snr_reading_std_db : float
+        Std (dB) of one subcarrier's SNR reading; ``k`` subcarriers give ``1/sqrt(k)`` of
+        it. Default 1 (design.md, "Channel-map learning").
+    map_filter : {"expected", "mean"}
+        The filter's ranging variance on the belief: ``"expected"`` (default) scales the
+        posterior-mean map's ``1/gamma`` by ``E[10^(-o/10)] / 10^(-mu/10)``, ``"mean"``
+        uses the posterior-mean map alone.
 
     Notes
     -----
@@ -93,6 +135,14 @@ class SensingModel:
     dropout_prob: float = 0.0
     outlier_prob: float = 0.0
     outlier_scale: float = 1.0
+    true_map: Any = None
+    map_prior_std_db: float = 6.0
+    map_length_scale: float = 30.0
+    map_grid: float | None = None
+    map_extent: Any = None
+    prior_map: Any = None
+    snr_reading_std_db: float = 1.0
+    map_filter: str = "expected"
 
     def __post_init__(self):
         _set(self, "K", as_int("K", self.K, minimum=1, maximum=MAX_K))
@@ -119,20 +169,109 @@ class SensingModel:
                 "outlier_scale",
             )
         _set(self, "outlier_scale", scale)
-        cmap = self.channel_map
-        if cmap is not None and not isinstance(cmap, ChannelMap):
-            try:
-                cmap = load_channel_map(as_path("channel_map", cmap))
-            except ConfigError as exc:
-                if exc.source:  # the map file's own error: name the file and its field
-                    raise
-                raise ConfigError(exc.reason, field="channel_map") from None
-            _set(self, "channel_map", cmap)
-        if self.channel == "map" and cmap is None:
+        for key in ("channel_map", "true_map", "prior_map"):
+            _set(self, key, _map_or_none(key, getattr(self, key)))
+        if self.channel == "map" and self.channel_map is None:
             raise ConfigError(
                 "channel = 'map' needs a channel_map (a TOML file with x, y and offset_db)",
                 field="channel_map",
             )
+        self._check_learned()
+
+    def _check_learned(self) -> None:
+        """The belief's keys (design.md, "Channel-map learning"); checked for every channel,
+        used by ``"learned"``."""
+        for key in ("map_prior_std_db", "map_length_scale", "snr_reading_std_db"):
+            _set(self, key, as_positive(key, getattr(self, key)))
+        _set(self, "map_filter", as_choice("map_filter", self.map_filter, MAP_FILTERS))
+        if self.map_grid is not None:
+            _set(self, "map_grid", as_positive("map_grid", self.map_grid))
+        if self.map_extent is not None:
+            e = self.map_extent
+            ok = isinstance(e, list | tuple | np.ndarray) and len(e) == 4
+            try:
+                ext = tuple(as_finite("map_extent", v) for v in e) if ok else ()
+            except ConfigError:
+                ext = ()
+            if len(ext) != 4 or ext[1] <= ext[0] or ext[3] <= ext[2]:
+                raise ConfigError(
+                    f"expected [x0, x1, y0, y1] in metres with x0 < x1 and y0 < y1, got {e!r}",
+                    field="map_extent",
+                )
+            _set(self, "map_extent", ext)
+        if self.channel != "learned":
+            return
+        if self.true_map is None:
+            raise ConfigError(
+                "channel = 'learned' needs a true_map (the map the simulation draws from: a"
+                " TOML file with x, y and offset_db)",
+                field="true_map",
+            )
+        if self.aoa_scales_with_snr:
+            raise ConfigError(
+                "not available with channel = 'learned' (the belief scales the ranging"
+                " variance only)",
+                field="aoa_scales_with_snr",
+            )
+        x, y, mu0 = self.map_nodes
+        if x.size * y.size > MAX_MAP_NODES:
+            raise ConfigError(
+                f"the belief's grid has {x.size} x {y.size} nodes, more than {MAX_MAP_NODES}"
+                " (choose a larger map_grid)",
+                field="map_grid",
+            )
+
+    @cached_property
+    def map_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x (nx,), y (ny,), mu_0 (ny, nx))``: the belief's grid and prior mean of
+        ``channel = "learned"`` (design.md, "Channel-map learning")."""
+        if self.map_grid is not None:
+            t = self.true_map
+            ext = self.map_extent or (t.x[0], t.x[-1], t.y[0], t.y[-1])
+            x, y = map_grid(ext, self.map_grid)
+        else:
+            src = self.prior_map if self.prior_map is not None else self.true_map
+            x, y = np.array(src.x), np.array(src.y)
+        if self.prior_map is None:
+            mu0 = np.zeros((y.size, x.size))
+        else:
+            X, Y = np.meshgrid(x, y)
+            mu0 = self.prior_map.offset(X, Y)
+        return x, y, mu0
+
+    def believed(self, offset_db=None) -> SensingModel:
+        """The base station's channel: ``channel = "map"`` on the belief's grid with the
+        offsets ``offset_db`` (ny, nx) (default the prior mean ``mu_0``), every other
+        parameter kept. What a planner plans on with ``channel = "learned"`` (design.md,
+        "Channel-map learning"); for the other channels the model itself."""
+        if self.channel != "learned":
+            return self
+        x, y, mu0 = self.map_nodes
+        o = mu0 if offset_db is None else offset_db
+        view = copy.copy(self)
+        object.__setattr__(view, "channel", "map")
+        object.__setattr__(view, "channel_map", ChannelMap.trusted(x, y, o, source="belief"))
+        return view
+
+    def known_map(self) -> SensingModel:
+        """``channel = "learned"`` as an oracle sees it: ``channel = "map"`` on the
+        ``true_map``; for the other channels the model itself."""
+        if self.channel != "learned":
+            return self
+        view = copy.copy(self)
+        object.__setattr__(view, "channel", "map")
+        object.__setattr__(view, "channel_map", self.true_map)
+        return view
+
+    @property
+    def truth_map(self) -> ChannelMap | None:
+        """The map the SNR is drawn from: ``channel_map`` (``"map"``), ``true_map``
+        (``"learned"``) or None."""
+        if self.channel == "map":
+            return self.channel_map
+        if self.channel == "learned":
+            return self.true_map
+        return None
 
     @property
     def varying(self) -> bool:
@@ -157,8 +296,9 @@ class SensingModel:
         rho, psi = x[..., 0], x[..., 1]
         gain, _ = path_loss_gain(rho, self.ref_range, self.path_loss_exponent)
         g = self.snr * gain
-        if self.channel == "map":
-            g = g * 10.0 ** (self.channel_map.offset(rho * np.cos(psi), rho * np.sin(psi)) / 10)
+        cmap = self.truth_map
+        if cmap is not None:
+            g = g * 10.0 ** (cmap.offset(rho * np.cos(psi), rho * np.sin(psi)) / 10)
         return float(g) if x.ndim == 1 else g
 
     def snr_grad(self, x) -> np.ndarray:
@@ -181,8 +321,9 @@ class SensingModel:
             return out
         c, s = np.cos(psi), np.sin(psi)
         X, Y = rho * c, rho * s
-        m = 10.0 ** (self.channel_map.offset(X, Y) / 10)
-        ox, oy = self.channel_map.offset_grad(X, Y)
+        cmap = self.truth_map
+        m = 10.0 ** (cmap.offset(X, Y) / 10)
+        ox, oy = cmap.offset_grad(X, Y)
         db = math.log(10.0) / 10.0
         out[..., 0] = self.snr * (dgain * m + gain * m * db * (ox * c + oy * s))
         out[..., 1] = self.snr * gain * m * db * rho * (-ox * s + oy * c)

@@ -238,10 +238,27 @@ class Planner(BasePlanner):
     def __init__(self, scenario: Scenario, options: PlannerOptions | None = None, name=None):
         if type(scenario) is not Scenario:  # the common case costs one type check
             self.check_target(scenario, name)
-        self.scenario = scenario
         self.options = options if options is not None else self.Options()
+        #: ``channel = "learned"`` (design.md, "Channel-map learning"): what the base station
+        #: knows of the map ("learned", "prior" or "oracle"); None for the other channels.
+        #: The planner never sees the true map unless it is the oracle: it is built on the
+        #: prior-mean map and told each step's posterior by :meth:`use_map`.
+        self.map_knowledge = None
+        if scenario.sensing.channel == "learned":
+            self.map_knowledge = getattr(self.options, "map_knowledge", "learned")
+            oracle = self.map_knowledge == "oracle"
+            scenario = scenario.known_map() if oracle else scenario.believed()
+        self.scenario = scenario
         self.name = name or self.type_name
         self._rng = np.random.default_rng(0)
+
+    def use_map(self, scenario: Scenario, belief=None) -> None:
+        """Plan the next steps over ``scenario``: the base station's view of a learned
+        map (:meth:`~scc_opt.model.Scenario.believed` of the posterior mean), with the
+        map belief itself (a :class:`~scc_opt.inference.MapBelief`, for the epistemic
+        term). Called by the closed loop before each plan when :attr:`map_knowledge` is
+        ``"learned"`` (design.md, "Channel-map learning")."""
+        self.scenario = scenario
 
     @property
     def horizon(self) -> int:

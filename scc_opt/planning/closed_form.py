@@ -110,6 +110,7 @@ class _OneStep(Planner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         dyn, goal = scenario.dynamics, scenario.goal
         # built once: the model's matrices and the desired states of a run
         self._A, self._B, self._Rg = np.array(dyn.A), np.array(dyn.B), np.array(goal.R_goal)
@@ -162,6 +163,7 @@ class AIFPlanner(_OneStep):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         self._k_star = scenario.k_star()
 
     def _k_next(self) -> int:
@@ -179,6 +181,7 @@ class GreedyPlanner(AIFPlanner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         self._pinvB = np.linalg.pinv(self._B)
 
 
@@ -201,6 +204,7 @@ class FixedKPlanner(_OneStep):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         scenario.sensing.check_k(self.options.k, "k")
 
     def _k_next(self) -> int:

@@ -75,6 +75,7 @@ class EFEPlanner(QPPlanner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         o = self.options
         self.k_max = resolve_k_bounds(scenario, o.k_min, o.k_max, o.budget, o.horizon)
         self.control = make_control_loop(scenario, o.control)

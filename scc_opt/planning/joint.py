@@ -63,7 +63,7 @@ import numpy as np
 from ..core import clock
 from ..core.errors import ConfigError
 from ..core.validation import as_int, as_positive
-from ..inference import Belief
+from ..inference import Belief, clamp_to_grid, information_gain_grad
 from .base import Plan, PlannerOptions
 from .control.options import ControlOptions
 from .control.prediction import planned_means
@@ -71,7 +71,7 @@ from .control.risk_ambiguity import RiskAmbiguityLoop
 from .qp_planner import QPPlanner
 from .registry import register
 from .sensing.options import SensingOptions, resolve_k_bounds
-from .sensing.rules import make_rule
+from .sensing.rules import make_rule, polar_to_xy
 
 __all__ = ["JointOptions", "JointPlanner", "SCPResult", "MAX_SHRINKS"]
 
@@ -155,6 +155,7 @@ class JointPlanner(QPPlanner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         o = self.options
         if scenario.sensing.aoa_scales_with_snr and scenario.sensing.varying:
             raise ConfigError(
@@ -178,25 +179,54 @@ class JointPlanner(QPPlanner):
         mu = planned_means(self.control.problem.maps, m, U)
         return mu, np.asarray(self.scenario.sensing.info_coeff(mu), dtype=float)
 
+    def _model(self, mu, a):
+        """The sensing objective along ``mu`` (N, 4): ``a(mu)`` and, if epistemic, the
+        information gain about the map at ``mu``'s positions (design.md, "Channel-map
+        learning")."""
+        model = self.program.objective_model.with_channel(a)
+        return model.with_epistemic(self.rule.map_information(mu))
+
     def exact_objective(self, m, W, data, U, k) -> tuple[float, float]:
         """``(F, f)``: the exact joint objective at ``U`` (N, 2), ``k`` (N,) and its sensing
-        part ``f`` (the recursion along ``a(mu(U))``); ``data`` the step's condensed CE QP."""
-        _, a = self._channel(m, U)
+        part ``f`` (the recursion along ``a(mu(U))``, minus ``2 w I`` when epistemic);
+        ``data`` the step's condensed CE QP."""
+        mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program.objective_model.with_channel(a)
-        f = float(model.forward(W, s[None, :])[0][0])
+        f = float(self._model(mu, a).forward(W, s[None, :])[0][0])
         return 2.0 * self.cq.objective(data, U) + f, f
+
+    def _epistemic_grad(self, mu, k) -> np.ndarray | None:
+        r"""``d(-2 w I)/d mu_tau`` (N, 4) through the positions ``p = (rho cos psi, rho sin
+        psi)`` (``dI/dp`` of :func:`~scc_opt.inference.information_gain_grad`, zero across a
+        grid edge where the position is clamped), or None when not epistemic."""
+        b = self.rule.map_belief
+        if b is None or not np.all(np.isfinite(mu)):
+            return None
+        X, Y = polar_to_xy(mu)
+        xy = np.column_stack([X, Y])
+        xyc = clamp_to_grid(b, xy)
+        sd = self.scenario.sensing.snr_reading_std_db
+        _, dp, _ = information_gain_grad(b, xyc, np.asarray(k, dtype=float), sd)
+        dp = np.where(xyc == xy, dp, 0.0)
+        c, sn = np.cos(mu[:, 1]), np.sin(mu[:, 1])
+        out = np.zeros_like(mu)
+        out[:, 0] = dp[:, 0] * c + dp[:, 1] * sn  # dX/drho = cos psi, dY/drho = sin psi
+        out[:, 1] = mu[:, 0] * (-dp[:, 0] * sn + dp[:, 1] * c)  # dX/dpsi, dY/dpsi
+        return -2.0 * self.rule.epistemic_weight * out
 
     def linear_term(self, m, W, U, k) -> np.ndarray:
         r"""``c`` (2N,): the gradient in ``U`` of ``f(s, a(mu(U)))`` at ``U`` (module
         docstring)."""
         mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program.objective_model.with_channel(a)
-        _, g = model.fg(W, s[None, :])
+        model = self.program.objective_model.with_channel(a)  # the a-part: no epistemic term
+        _, g = model.with_epistemic(None).fg(W, s[None, :])
         dfda = s / a * (g[0] - model.alpha)  # (N,)
         grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
         d = dfda[:, None] * grad_a
+        epi = self._epistemic_grad(mu, k)
+        if epi is not None:
+            d = d + epi
         return self.cq.G.T @ d.ravel()
 
     # ------------------------------------------------------------------ blocks

@@ -103,6 +103,7 @@ class OneHotPlanner(QPPlanner):
 
     def __init__(self, scenario, options=None, name=None):
         super().__init__(scenario, options, name)
+        scenario = self.scenario  # the base station's view (design.md, "Channel-map learning")
         o = self.options
         if o.objective == "risk-ambiguity":
             raise ConfigError(

@@ -32,6 +32,14 @@ class QPPlanner(Planner):
     def k_bounds(self) -> tuple[int, int]:
         return self.options.k_min, self.k_max
 
+    def use_map(self, scenario, belief=None) -> None:
+        """:meth:`Planner.use_map` for the control loop and the rule too."""
+        self.scenario = scenario
+        self.control.use_map(scenario)
+        rule = getattr(self, "rule", None)
+        if rule is not None:
+            rule.use_map(scenario, belief)
+
     def reset(self, rng=None):
         super().reset(rng)
         self.control.reset()

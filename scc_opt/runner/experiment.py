@@ -20,6 +20,13 @@ Experiment file (flat TOML; unknown keys are errors)::
     [[paired]]                           # optional: paired differences (a - b, per seed)
     a = "coupled-n10"
     b = "aif-one-step"
+    flights = 5                          # optional (default 1): consecutive flights of one
+                                         #   base station per seed; its map belief carries
+                                         #   over (design.md, "Channel-map learning")
+    [[closure]]                          # optional, with flights: (J_blind - J_learned) /
+    learned = "joint-learned"            #   (J_blind - J_oracle) per flight
+    blind = "joint-prior"
+    oracle = "joint-oracle"
 
 Runs are independent given their seed, so the numbers do not depend on the
 number of worker processes; results are aggregated in row/seed order.
@@ -61,6 +68,7 @@ from ..model import (
 from ..model.fleet import FLEET_SWEEP_KEYS, fleet_from_dict, load_fleet
 from ..planning.registry import planner_class
 from ..planning.specs import PlannerSpec, load_planner_spec
+from ..simulation.single import MAX_FLIGHTS
 
 __all__ = ["Experiment", "Row", "load_experiment", "METRICS"]
 
@@ -77,6 +85,8 @@ _KEYS = {
     "reference",
     "paired",
     "fleet",
+    "flights",
+    "closure",
 }
 #: The per-run metrics a summary and a reference row speak of.
 METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
@@ -118,6 +128,8 @@ class Experiment:
     references: tuple[dict, ...] = ()
     paired: tuple[tuple[str, str], ...] = ()
     source: str = "argument"
+    flights: int = 1
+    closure: tuple[dict, ...] = ()
 
     @property
     def is_fleet(self) -> bool:
@@ -173,12 +185,19 @@ def load_experiment(
     names = [s.name for s in specs]
     refs = _parse_references(data, src, names)
     pairs = _parse_paired(data, src, names)
+    flights = _located(
+        as_int, "flights", data.get("flights", 1), source=src, minimum=1, maximum=MAX_FLIGHTS
+    )
+    if flights > 1 and isinstance(base, Fleet):
+        raise ConfigError("not available for a fleet (one UAV's base station only)", "flights", src)
+    closure = _parse_closure(data, src, names, flights)
     rows = _build_rows(base, specs, sweep, src)
-    total = len(rows) * len(seed_values) * n_steps
+    total = len(rows) * len(seed_values) * n_steps * flights
     if total > MAX_TOTAL_STEPS:
         raise ConfigError(
-            f"{len(rows)} rows x {len(seed_values)} seeds x {n_steps} steps = {total} steps;"
-            f" the limit is {fmt_limit(MAX_TOTAL_STEPS)} (use fewer seeds, steps or sweep points)",
+            f"{len(rows)} rows x {len(seed_values)} seeds x {n_steps} steps x {flights} flights"
+            f" = {total} steps; the limit is {fmt_limit(MAX_TOTAL_STEPS)} (use fewer seeds,"
+            " steps, flights or sweep points)",
             field="steps",
             source=src,
         )
@@ -195,6 +214,8 @@ def load_experiment(
         references=refs,
         paired=pairs,
         source=src,
+        flights=flights,
+        closure=closure,
     )
 
 
@@ -480,6 +501,20 @@ def _parse_paired(data: dict, src: str, names: list[str]) -> tuple[tuple[str, st
         a, b = (_planner_name(pr[k], f"paired[{i}].{k}", src, names) for k in ("a", "b"))
         pairs.append((a, b))
     return tuple(pairs)
+
+
+def _parse_closure(data: dict, src: str, names: list[str], flights: int) -> tuple[dict, ...]:
+    """``[[closure]]``: tables with exactly ``learned``, ``blind`` and ``oracle``, planners of
+    the experiment (the closure of each flight is in summary.json)."""
+    out = []
+    keys = {"learned", "blind", "oracle"}
+    for i, tb in enumerate(_array(data, "closure", src, [])):
+        if not isinstance(tb, dict) or set(tb) != keys:
+            raise ConfigError(
+                "expected a table with keys 'learned', 'blind' and 'oracle'", f"closure[{i}]", src
+            )
+        out.append({k: _planner_name(tb[k], f"closure[{i}].{k}", src, names) for k in sorted(keys)})
+    return tuple(out)
 
 
 def _option_names(spec: PlannerSpec) -> set[str]:

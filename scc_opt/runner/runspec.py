@@ -40,6 +40,8 @@ class RunSpec:
         The row's planner.
     scenario : Scenario
         The row's scenario.
+    flights : int
+        Consecutive flights of the run (design.md, "Channel-map learning"; default 1).
     """
 
     batch: str
@@ -49,6 +51,7 @@ class RunSpec:
     keep_trace: bool
     planner: PlannerSpec
     scenario: Scenario
+    flights: int = 1
 
     @property
     def task(self) -> tuple[int, int]:
@@ -66,6 +69,15 @@ def make_specs(exp, tasks: Iterable[tuple[int, int]] | None = None) -> list[RunS
     if tasks is None:
         tasks = exp.tasks
     return [
-        RunSpec(batch, i, s, exp.steps, s == first, exp.rows[i].planner, exp.rows[i].scenario)
+        RunSpec(
+            batch,
+            i,
+            s,
+            exp.steps,
+            s == first,
+            exp.rows[i].planner,
+            exp.rows[i].scenario,
+            exp.flights,
+        )
         for i, s in tasks
     ]

@@ -16,7 +16,7 @@ from ..planning.base import OPTIMAL_STATUSES
 from ..simulation.record import TRACKING_METRICS as TRACKING
 from .experiment import METRICS, Experiment
 
-__all__ = ["summarize", "stat", "TRACKING"]
+__all__ = ["summarize", "stat", "closure_stat", "TRACKING"]
 
 
 def stat(values: np.ndarray) -> dict:
@@ -87,6 +87,8 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
         if gaps:
             out["integer_gap_max"] = float(max(gaps))
             out["nodes_mean"] = float(np.mean([r["nodes_mean"] for r in rs]))
+        if "flights" in rs[0]:  # design.md, "Channel-map learning": per flight over seeds
+            out["per_flight"] = _per_flight(rs)
         tracked = [r["tracking"] for r in rs if "tracking" in r]
         if tracked:  # means over seeds of each run's RMS errors (design.md, "Simulation")
             out["tracking"] = {m: stat(np.array([t[m] for t in tracked])) for m in TRACKING}
@@ -101,7 +103,103 @@ def summarize(exp: Experiment, results: list[dict]) -> dict:
         "rows": rows_out,
         "paired_differences": _paired(exp, results),
         "references": list(exp.references),
+        **({"flights": exp.flights} if exp.flights > 1 else {}),
+        **({"closure": _closure(exp, results)} if exp.closure else {}),
     }
+
+
+def _mean_of(values) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _per_flight(rs: list[dict]) -> list[dict]:
+    """Per flight: the costs' :func:`stat` over seeds, the mean ``k``, the steps and mean
+    ``k`` in unexplored areas and the map's calibration, averaged over seeds."""
+    out = []
+    for f in range(len(rs[0]["flights"])):
+        fl = [r["flights"][f] for r in rs]
+        entry = {
+            "flight": f + 1,
+            **{m: stat(np.array([x[m] for x in fl])) for m in METRICS[:3]},
+            "mean_subcarriers": float(np.mean([x["mean_subcarriers"] for x in fl])),
+        }
+        if "unexplored_steps" in fl[0]:
+            entry["unexplored_steps"] = float(np.mean([x["unexplored_steps"] for x in fl]))
+            entry["unexplored_mean_k"] = _mean_of(x["unexplored_mean_k"] for x in fl)
+        if "map" in fl[0]:
+            cov = [x["map"]["coverage95"] for x in fl if x["map"]["coverage95"] is not None]
+            entry["map"] = {
+                "visited_nodes": float(np.mean([x["map"]["visited_nodes"] for x in fl])),
+                "coverage95": _mean_of(cov),
+                "coverage95_min": float(min(cov)) if cov else None,
+                "rmse_db": _mean_of(x["map"]["rmse_db"] for x in fl),
+                "mean_std_db": _mean_of(x["map"]["mean_std_db"] for x in fl),
+            }
+        out.append(entry)
+    return out
+
+
+#: Bootstrap resamples of a closure's CI, and the fixed seed of their generator (the summary
+#: is reproducible).
+CLOSURE_RESAMPLES, CLOSURE_SEED = 4000, 0
+
+
+def closure_stat(j_blind, j_learned, j_oracle) -> dict:
+    """``closure = mean(J_blind - J_learned) / mean(J_blind - J_oracle)`` over paired seeds
+    ((n,) each), with the 95% percentile interval of :data:`CLOSURE_RESAMPLES` paired
+    bootstrap resamples of the seeds (generator seeded with :data:`CLOSURE_SEED`)."""
+    b, l, o = (np.asarray(v, dtype=float) for v in (j_blind, j_learned, j_oracle))
+    num, den = b - l, b - o
+    value = float(num.mean() / den.mean()) if den.mean() != 0 else math.nan
+    n = b.size
+    if n < 2:
+        return {"closure": value, "ci95": [value, value], "gap_blind_oracle": float(den.mean())}
+    rng = np.random.default_rng(CLOSURE_SEED)
+    idx = rng.integers(0, n, size=(CLOSURE_RESAMPLES, n))
+    dm = den[idx].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        boot = num[idx].mean(axis=1) / dm
+    boot = boot[np.isfinite(boot)]
+    lo, hi = np.percentile(boot, [2.5, 97.5]) if boot.size else (math.nan, math.nan)
+    return {"closure": value, "ci95": [float(lo), float(hi)], "gap_blind_oracle": float(den.mean())}
+
+
+def _closure(exp: Experiment, results: list[dict]) -> list[dict]:
+    """Each ``[[closure]]`` table's closure per flight and over all flights, at every
+    scenario point where the three rows exist."""
+    per_row: dict[int, dict[int, dict]] = {}
+    for r in results:
+        per_row.setdefault(r["row"], {})[r["seed"]] = r
+    out = []
+    for tb in exp.closure:
+        for il, rl in enumerate(exp.rows):
+            if rl.planner.name != tb["learned"]:
+                continue
+            match = {}
+            for role in ("blind", "oracle"):
+                for i, rr in enumerate(exp.rows):
+                    if rr.planner.name == tb[role] and rr.scenario_point == rl.scenario_point:
+                        match[role] = i
+            if len(match) < 2:
+                continue
+            ib, io = match["blind"], match["oracle"]
+
+            def costs(i, f=None):
+                if f is None:
+                    return [per_row[i][s]["total_cost"] for s in exp.seeds]
+                return [per_row[i][s]["flights"][f]["total_cost"] for s in exp.seeds]
+
+            entry = {**tb, "params": rl.params}
+            if "flights" in per_row[il][exp.seeds[0]]:
+                F = len(per_row[il][exp.seeds[0]]["flights"])
+                entry["per_flight"] = [
+                    {"flight": f + 1, **closure_stat(costs(ib, f), costs(il, f), costs(io, f))}
+                    for f in range(F)
+                ]
+            entry["cumulative"] = closure_stat(costs(ib), costs(il), costs(io))
+            out.append(entry)
+    return out
 
 
 def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
@@ -124,6 +222,20 @@ def _paired(exp: Experiment, results: list[dict]) -> list[dict]:
                 for m in ("control_cost", "sensing_cost", "total_cost"):
                     d = np.array([per_row[ia][s][m] - per_row[ib][s][m] for s in exp.seeds])
                     entry[m] = stat(d)
+                if "flights" in per_row[ia][exp.seeds[0]]:  # per flight too
+                    F = len(per_row[ia][exp.seeds[0]]["flights"])
+                    entry["per_flight_total_cost"] = [
+                        stat(
+                            np.array(
+                                [
+                                    per_row[ia][s]["flights"][f]["total_cost"]
+                                    - per_row[ib][s]["flights"][f]["total_cost"]
+                                    for s in exp.seeds
+                                ]
+                            )
+                        )
+                        for f in range(F)
+                    ]
                 lo, hi = entry["total_cost"]["ci95"]
                 entry["verdict"] = "a lower" if hi < 0 else ("a higher" if lo > 0 else "tie")
                 out.append(entry)

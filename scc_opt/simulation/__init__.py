@@ -6,6 +6,6 @@ their noise from documented per-seed streams, so runs are paired across planners
 """
 
 from .fleet import FleetRun, simulate_fleet
-from .single import Run, simulate
+from .single import Run, simulate, simulate_flights
 
-__all__ = ["Run", "simulate", "FleetRun", "simulate_fleet"]
+__all__ = ["Run", "simulate", "simulate_flights", "FleetRun", "simulate_fleet"]

@@ -51,7 +51,27 @@ from ..model import Scenario
 from ..planning.base import Planner
 from .record import RunRecord, batch_control_costs
 
-__all__ = ["Run", "simulate", "noise_streams", "fault_stream", "fault_draws"]
+__all__ = [
+    "Run",
+    "simulate",
+    "simulate_flights",
+    "noise_streams",
+    "fault_stream",
+    "fault_draws",
+    "reading_stream",
+    "flight_entropy",
+    "MAX_FLIGHTS",
+]
+
+#: Largest number of consecutive flights of :func:`simulate_flights`.
+MAX_FLIGHTS = 100
+
+
+def flight_entropy(seed: int, flight: int = 0):
+    """The entropy of flight ``flight`` of seed ``seed``: ``seed`` itself for flight 0 (so a
+    single run is unchanged), ``[seed, flight]`` for the later flights (fresh noise, still
+    paired across planners)."""
+    return int(seed) if flight == 0 else [int(seed), int(flight)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,12 +85,27 @@ class Run(RunRecord):
     dropped : (T,) bool, the measurements lost (``dropout_prob``; ``y`` is NaN there).
     outliers : (T,) bool, the measurements drawn with ``outlier_scale^2 R``.
     gated : (T,) bool, the measurements the filter's gate rejected (``gate_prob``).
+    readings : (T,) or None, ``channel = "learned"``: the SNR-offset reading of each step
+        in dB (the measured SNR over the nominal and path-loss parts at the predicted
+        position; NaN where the echo was lost or the position was off the map's grid).
+    map_belief : MapBelief or None, the base station's map belief at the end of the run
+        (``channel = "learned"``; design.md, "Channel-map learning").
+    flight : int, the flight's index in a sequence (:func:`simulate_flights`; 0 alone).
+    map_std_before : (T,) or None, the belief's std (dB) at each step's predicted position
+        before its reading (NaN where there was none).
+    reading_points : (T, 2) or None, the predicted positions ``(X, Y)`` the readings were
+        attributed to (NaN where there was none).
     """
 
     snr: np.ndarray
     dropped: np.ndarray
     outliers: np.ndarray
     gated: np.ndarray
+    readings: np.ndarray | None = None
+    map_belief: object = None
+    flight: int = 0
+    map_std_before: np.ndarray | None = None
+    reading_points: np.ndarray | None = None
 
     def fault_counts(self) -> dict[str, int] | None:
         """``{"dropped", "outliers", "gated"}`` step counts, or None when all are 0."""
@@ -82,28 +117,43 @@ class Run(RunRecord):
         return counts if any(counts.values()) else None
 
 
-def noise_streams(seed: int) -> tuple[np.random.Generator, ...]:
+def noise_streams(seed: int, flight: int = 0) -> tuple[np.random.Generator, ...]:
     """``(process, measurement, planner)`` generators of a seed (see module doc)."""
-    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+    ss = np.random.SeedSequence(flight_entropy(seed, flight))
+    return tuple(np.random.default_rng(s) for s in ss.spawn(3))
 
 
-def fault_stream(seed: int) -> np.random.Generator:
+def fault_stream(seed: int, flight: int = 0) -> np.random.Generator:
     """The fault model's generator of a seed: child 3 of ``SeedSequence(seed)``, apart from
     the three of :func:`noise_streams` (see module doc)."""
-    return np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
+    return np.random.default_rng(np.random.SeedSequence(flight_entropy(seed, flight)).spawn(4)[3])
 
 
-def fault_draws(seed: int, steps: int, sensing) -> tuple[np.ndarray, np.ndarray]:
+def reading_stream(seed: int, flight: int = 0) -> np.random.Generator:
+    """The SNR readings' generator of a seed (``channel = "learned"``): child 4 of the same
+    ``SeedSequence``, apart from the others (see module doc)."""
+    return np.random.default_rng(np.random.SeedSequence(flight_entropy(seed, flight)).spawn(5)[4])
+
+
+def fault_draws(seed: int, steps: int, sensing, flight: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``(dropped, outliers)``, bool (steps,), of a seed's fault stream for a
     :class:`~scc_opt.model.SensingModel`'s ``dropout_prob`` and ``outlier_prob`` (see module
     doc). The same uniforms serve every probability, so on one seed a larger probability
     only adds faults."""
-    u = fault_stream(seed).random((steps, 2))
+    u = fault_stream(seed, flight).random((steps, 2))
     dropped = u[:, 0] < sensing.dropout_prob
     return dropped, (u[:, 1] < sensing.outlier_prob) & ~dropped
 
 
-def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None = None) -> Run:
+def simulate(
+    scenario: Scenario,
+    planner: Planner,
+    seed: int,
+    steps: int | None = None,
+    *,
+    flight: int = 0,
+    map_belief=None,
+) -> Run:
     """Run the closed loop for ``steps`` (default ``scenario.steps``) from ``seed``.
 
     Parameters
@@ -115,6 +165,11 @@ def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None 
         In ``0 .. MAX_SEED`` (2**63 - 1).
     steps : int, optional
         In ``1 .. MAX_STEPS`` (10**6).
+    flight : int
+        The flight's index (its noise: :func:`flight_entropy`; 0: the seed's own streams).
+    map_belief : MapBelief, optional
+        ``channel = "learned"``: the base station's map belief at the start (default its
+        prior, :func:`~scc_opt.inference.map_prior`).
 
     Returns
     -------
@@ -141,15 +196,42 @@ def simulate(scenario: Scenario, planner: Planner, seed: int, steps: int | None 
         raise ConfigError(f"expected an integer >= 0, got {short_repr(seed)}", field="seed")
     T = as_int("steps", steps, minimum=1, maximum=MAX_STEPS)
     seed = as_int("seed", seed, minimum=0, maximum=MAX_SEED)
+    flight = as_int("flight", flight, minimum=0, maximum=MAX_FLIGHTS)
     with np.errstate(all="ignore"):
-        return _simulate(scenario, planner, seed, T)
+        return _simulate(scenario, planner, seed, T, flight, map_belief)
 
 
-def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
+def simulate_flights(
+    scenario: Scenario, planner: Planner, seed: int, flights: int, steps: int | None = None
+) -> list[Run]:
+    """``flights`` consecutive flights of one base station (design.md, "Channel-map
+    learning"): each a full run from ``x0`` with fresh noise (:func:`flight_entropy`), the
+    map belief carried from one flight to the next (``map_knowledge = "learned"``; with
+    ``"prior"`` every flight starts from the prior, with ``"oracle"`` there is none).
+
+    Raises
+    ------
+    ConfigError
+        ``flights`` not in ``1 .. MAX_FLIGHTS`` (100), or the arguments of :func:`simulate`.
+    """
+    F = as_int("flights", flights, minimum=1, maximum=MAX_FLIGHTS)
+    runs: list[Run] = []
+    belief = None
+    for f in range(F):
+        run = simulate(scenario, planner, seed, steps, flight=f, map_belief=belief)
+        if getattr(planner, "map_knowledge", None) == "learned":
+            belief = run.map_belief
+        runs.append(run)
+    return runs
+
+
+def _simulate(
+    scenario: Scenario, planner: Planner, seed: int, T: int, flight: int = 0, map_belief=None
+) -> Run:
     dyn, sens = scenario.dynamics, scenario.sensing
     A, B, C, Q = dyn.A, dyn.B, dyn.C, dyn.Q
     K = sens.K
-    g_proc, g_meas, g_plan = noise_streams(int(seed))
+    g_proc, g_meas, g_plan = noise_streams(int(seed), flight)
     w = g_proc.standard_normal((T, 4)) @ np.linalg.cholesky(Q).T  # w_t ~ N(0, Q)
     e = g_meas.standard_normal((T, 2))
     planner.reset(g_plan)
@@ -157,7 +239,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
     gate = scenario.gate_prob
     checked = sens.faulty or gate is not None  # False: the fault-free loop, unchanged
     if sens.faulty:
-        dropped, outliers = fault_draws(seed, T, sens)
+        dropped, outliers = fault_draws(seed, T, sens, flight)
         if outliers.any():  # v ~ N(0, outlier_scale^2 R): the same normals, scaled
             e = e * np.where(outliers, sens.outlier_scale, 1.0)[:, None]
     if gate is not None:
@@ -200,8 +282,14 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             what = f"the control cost is not finite ({short_repr(costs[t])})"
         return SimulationError(what, planner=planner.name, step=t, seed=seed)
 
+    learning = sens.channel == "learned"
+    if learning:  # design.md, "Channel-map learning"
+        lm = _MapLearning(scenario, planner, seed, flight, T, map_belief)
+
     x[0], means[0], covs[0] = scenario.x0, scenario.x0, scenario.W0
     for t in range(T):
+        if learning:
+            lm.tell(planner)
         if t == 0:  # the initial belief is the scenario's, checked once
             try:
                 belief = Belief(means[t], covs[t])
@@ -233,7 +321,7 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
             js[t] = float(scenario.sensing_cost(k, x_next))  # J_s(k, x_{t+1})
             snr[t] = sens.snr_at(x_next)
             ys[t] = C @ x_next + sens.R_chol_diag(k, x_next) * e[t]
-            r_var = sens.variances(k, m_pred)
+            r_var = lm.variances(k, m_pred) if learning else sens.variances(k, m_pred)
         else:
             if k not in per_k:
                 R_k = sens.R(k)
@@ -256,6 +344,8 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         except (np.linalg.LinAlgError, ValueError):  # not PD, or non-finite entries
             raise stop(t, "the Kalman update failed (innovation covariance not PD)") from None
         means[t + 1], covs[t + 1], vfe[t] = post
+        if learning and not dropped[t]:  # the echo's SNR reading updates the map belief
+            lm.read(t, snr[t], k, m_pred, W_pred)
         # one finiteness test per step: a sum is finite only if every term is (u is
         # finite, tested above; the control costs are tested in one batch below)
         total = x_next.sum() + post[0].sum() + post[1].sum()
@@ -287,7 +377,97 @@ def _simulate(scenario: Scenario, planner: Planner, seed: int, T: int) -> Run:
         dropped=dropped,
         outliers=outliers,
         gated=gated,
+        readings=lm.readings if learning else None,
+        map_belief=lm.belief if learning else None,
+        flight=flight,
+        map_std_before=lm.std_before if learning else None,
+        reading_points=lm.points if learning else None,
     )
+
+
+class _MapLearning:
+    r"""The base station's map belief in one run (design.md, "Channel-map learning").
+
+    ``map_knowledge`` (the planner's): ``"learned"`` updates the belief from every reading
+    and tells the planner each step's view; ``"prior"`` keeps the prior; ``"oracle"`` knows
+    the true map (the filter uses it, as with ``channel = "map"``).
+
+    A reading of step ``t`` is the echo's SNR in dB at the true state plus
+    ``N(0, s^2 / k)`` noise (the readings' stream, :func:`reading_stream`), minus the known
+    nominal and path-loss parts at the predicted position ``p_hat``: an offset reading
+    ``z = o(p) + 10 log10(g(rho) / g(rho_hat)) + e``, attributed to ``p_hat``, its variance
+    taking the position error to first order through the mean map's and the path loss's
+    slopes (:func:`~scc_opt.inference.reading_variance`). The filter's ranging variance is
+    the view's at the predicted mean, times ``exp((sigma ln10 / 10)^2 / 2)`` (the lognormal
+    ``E[10^(-o/10)] / 10^(-mu/10)``, ``sigma^2`` the belief's variance there) with
+    ``map_filter = "expected"``.
+    """
+
+    def __init__(self, scenario, planner, seed, flight, T, belief):
+        from ..inference import map_prior  # only a learned channel needs the map belief
+
+        self.scenario = scenario
+        sens = scenario.sensing
+        self.sens = sens
+        self.know = getattr(planner, "map_knowledge", None) or "learned"
+        if self.know == "oracle":
+            self.belief = None
+            self.view = scenario.known_map()
+        else:
+            self.belief = belief if (belief is not None and self.know == "learned") else None
+            if self.belief is None:
+                self.belief = map_prior(sens)
+            self.view = scenario.believed(self.belief.mean.reshape(self.belief.shape))
+        self.noise = reading_stream(seed, flight).standard_normal(T)
+        self.readings = np.full(T, math.nan)
+        self.std_before = np.full(T, math.nan)
+        self.points = np.full((T, 2), math.nan)
+        self.std = sens.snr_reading_std_db
+        self.expected = sens.map_filter == "expected" and self.know != "oracle"
+
+    def tell(self, planner) -> None:
+        """Hand the planner the current view (learned maps only)."""
+        if self.know == "learned":
+            planner.use_map(self.view, self.belief)
+
+    def variances(self, k, m_pred):
+        """The filter's ``(sigma_r^2, sigma_theta^2)`` at the predicted mean."""
+        sr2, st2 = self.view.sensing.variances(k, m_pred)
+        if self.expected:
+            from ..inference import clamp_to_grid
+
+            p = clamp_to_grid(self.belief, _xy(m_pred))
+            var = float(self.belief.offset_var(p)[0])
+            sr2 = sr2 * math.exp(0.5 * (math.log(10.0) / 10.0) ** 2 * var)
+        return sr2, st2
+
+    def read(self, t, snr_true, k, m_pred, W_pred) -> None:
+        """Record step ``t``'s reading; update the belief and the view if learning."""
+        from ..inference import inside_grid, position_xy, update_map
+        from ..model.channel import path_loss_gain
+
+        sens = self.sens
+        z_db = 10.0 * math.log10(snr_true) + self.std / math.sqrt(k) * self.noise[t]
+        gain, dgain = path_loss_gain(m_pred[0], sens.ref_range, sens.path_loss_exponent)
+        rho = float(m_pred[0])
+        z = z_db - 10.0 * math.log10(sens.snr * float(gain))  # the offset reading (dB)
+        p_hat, P_pos = position_xy(m_pred, W_pred)
+        if self.belief is None or not inside_grid(self.belief, p_hat):
+            return
+        self.readings[t] = z
+        self.points[t] = p_hat
+        self.std_before[t] = float(self.belief.offset_std(p_hat[None, :])[0])
+        if self.know != "learned":
+            return
+        # slope of the subtracted path-loss dB in (X, Y): 10/ln10 g'/g along p / rho
+        d_db = 10.0 / math.log(10.0) * float(dgain) / float(gain)
+        extra = d_db * p_hat / rho if rho > 0 else None  # z carries db(g(rho)) - db(g(rho_hat))
+        self.belief = update_map(self.belief, p_hat, P_pos, z, k, self.std, extra)
+        self.view = self.scenario.believed(self.belief.mean.reshape(self.belief.shape))
+
+
+def _xy(m) -> np.ndarray:
+    return np.array([[m[0] * math.cos(m[1]), m[0] * math.sin(m[1])]])
 
 
 def _non_finite(u, x, m, W, jc, vfe) -> str:

@@ -79,6 +79,10 @@ class ControlLoop:
         self.desired = DesiredTable(scenario, copts.horizon)
         self.u_prev = np.zeros(NU)
 
+    def use_map(self, scenario) -> None:
+        """Plan over another view of a learned map (design.md, "Channel-map learning"):
+        the control QP's data do not depend on the channel, so nothing changes here."""
+
     def reset(self):
         self.backend.reset()  # a run must not depend on the runs before it
         if self.exact is not self.backend:

@@ -110,6 +110,12 @@ class RiskAmbiguityLoop(ControlLoop):
         self._Qs = np.stack(d.Qs)  # (N, 4, 4)
         self._Qsi = np.linalg.inv(self._Qs)
 
+    def use_map(self, scenario) -> None:
+        """The linearised ambiguity reads the channel: take it from ``scenario`` (the base
+        station's current view of a learned map; design.md, "Channel-map learning")."""
+        self.scenario = scenario
+        self.sensing = scenario.sensing
+
     def risk_constant(self, W) -> float:
         r""":math:`\sum_\tau \tfrac12\operatorname{tr}(Q_\tau\Sigma_\tau)`."""
         d = self.problem

@@ -20,6 +20,15 @@ covariances (Kalman covariance recursion, gain form)
 and the program's objective is
 :math:`f(s) = \sum_\tau \operatorname{tr}(\Gamma_\tau P_\tau(s)) + J(s_\tau)`, convex in ``s``.
 All evaluations are batched: ``S`` has shape (M, N) for M schedules.
+
+With an epistemic term (:class:`MapInformation`; design.md, "Channel-map learning") the
+objective also gains ``-2 w I(s)``: the expected information gain about the channel map of
+the planned SNR readings, ``I(s) = 1/2 log det(I + D^{-1/2} A D^{-1/2})`` with
+``A = H Sigma_map H'`` (N, N) along the planned positions and ``D = diag(s_r^2 / k_tau)``,
+``k = sqrt(s)``. ``log det(I + A^{1/2} diag(k / s_r^2) A^{1/2})`` is concave and increasing
+in ``k`` and ``k = sqrt(s)`` is concave, so ``I`` is concave in ``s`` and ``f`` stays convex:
+the relaxations' certificates hold unchanged. ``2 w``: ``f`` is in the units of ``J``, twice
+the EFE's nats (its ``-beta log s`` is twice the ambiguity ``1/2 log det R``).
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ import numpy as np
 from ...core.errors import ConfigError
 from ...model import NX, Scenario
 
-__all__ = ["CovarianceObjective", "Chords", "CSTEP"]
+__all__ = ["CovarianceObjective", "Chords", "MapInformation", "CSTEP"]
 
 CSTEP = 1e-20  # complex-step size (exact to rounding, no cancellation)
 
@@ -47,6 +56,32 @@ class Chords:
     mask: np.ndarray
     slope: np.ndarray
     icpt: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MapInformation:
+    """The epistemic term's data (module docstring): ``A = H Sigma_map H'`` (N, N) at the
+    planned positions, ``s2`` one subcarrier's reading variance (dB^2), ``weight`` ``w``
+    (nats)."""
+
+    A: np.ndarray
+    s2: float
+    weight: float
+
+    def gain(self, S, grad: bool = False):
+        """``I(s)`` (M,) for schedules ``S`` (M, N) (real or complex) and, with ``grad``,
+        ``dI/ds`` (M, N) ``= (1 - [M^{-1}]_tt) / (4 s_t)`` with
+        ``M = I + q A q``, ``q = (k / s2)^{1/2}``."""
+        q = np.sqrt(np.sqrt(S) / self.s2)  # (M, N)
+        N = S.shape[1]
+        Mm = np.eye(N) + q[:, :, None] * self.A[None, :, :] * q[:, None, :]
+        sign, logabs = np.linalg.slogdet(Mm)
+        info = 0.5 * (logabs + np.log(sign)) if np.iscomplexobj(Mm) else 0.5 * logabs
+        if not grad:
+            return info, None
+        Minv = np.linalg.inv(Mm)
+        diag = np.einsum("mtt->mt", Minv)
+        return info, (1.0 - diag) / (4.0 * S)
 
 
 class CovarianceObjective:
@@ -84,6 +119,7 @@ class CovarianceObjective:
         self._nominal_f2 = float(ms.fixed_variance)
         self.alpha = float(goal.alpha)
         self.beta = float(goal.beta)
+        self.epistemic: MapInformation | None = None
         self._set_channel(info_coeff, aoa_variance)
 
     def _positive(self, v, name):
@@ -113,6 +149,12 @@ class CovarianceObjective:
         """A copy with other ``a_tau`` (and angle variances); the weights are shared."""
         new = copy.copy(self)
         new._set_channel(info_coeff, aoa_variance)
+        return new
+
+    def with_epistemic(self, info: MapInformation | None) -> CovarianceObjective:
+        """A copy with the epistemic term ``info`` (None: without it)."""
+        new = copy.copy(self)
+        new.epistemic = info
         return new
 
     def f2_at(self, tau: int) -> float:
@@ -185,6 +227,8 @@ class CovarianceObjective:
             f = f + (self.gammas[tau] * P).sum(axis=(1, 2))  # + tr(Gamma_tau P_tau)
             if keep:
                 Ps.append(P)
+        if self.epistemic is not None and self.epistemic.weight:
+            f = f - 2.0 * self.epistemic.weight * self.epistemic.gain(S)[0]
         return f, Ps
 
     def fg(self, W, S, sep: Chords | None = None):
@@ -217,6 +261,8 @@ class CovarianceObjective:
             g += dJ
         else:
             g += np.where(sep.mask, sep.slope, dJ)
+        if self.epistemic is not None and self.epistemic.weight:
+            g -= 2.0 * self.epistemic.weight * self.epistemic.gain(S, grad=True)[1]
         return f, g
 
     def fgh(self, W, s, idx, sep: Chords | None = None):

@@ -17,6 +17,15 @@ deadline_ms : a bound on the whole ``plan()`` call, in milliseconds from its sta
 channel_aware : plan each measurement's information along the planned trajectory,
     ``a_tau = a(mu_tau)`` (default: whenever the scenario's channel varies); ``false`` plans
     with the nominal constant SNR (the blind baseline). Coupled only.
+epistemic : with ``channel = "learned"``, add the expected information gain about the map
+    of the planned readings to the objective (design.md, "Channel-map learning"; default
+    false: certainty equivalence in the map). Coupled and joint only; not with
+    ``relaxation = "clarabel"`` (its conic program has no such term)
+epistemic_weight : the gain's weight ``w`` >= 0 in nats (default 1: the units of the
+    ambiguity term at ``beta = 1``)
+map_knowledge : what the base station knows of a ``channel = "learned"`` map:
+    ``"learned"`` (default: its belief, updated by every reading), ``"prior"`` (its prior,
+    never updated: the no-learning baseline) or ``"oracle"`` (the true map)
 
 The options only the coupled program reads are validated for every planner, and must stay
 at their defaults with ``sensing = "goal-prior"`` (a planner accepts no option it ignores).
@@ -39,6 +48,7 @@ __all__ = [
     "COUPLED_ONLY",
     "MAX_NODES",
     "MAX_TIME_S",
+    "MAP_KNOWLEDGE",
     "check_search_limits",
     "check_deadline",
     "resolve_k_max",
@@ -59,7 +69,13 @@ COUPLED_ONLY = (
     "sensing_tol",
     "channel_aware",
     "deadline_ms",
+    "epistemic",
+    "epistemic_weight",
 )
+#: what the base station knows of a learned map (design.md, "Channel-map learning")
+MAP_KNOWLEDGE = ("learned", "prior", "oracle")
+#: largest epistemic weight accepted
+MAX_EPISTEMIC_WEIGHT = 1e6
 #: largest node limit and time limit accepted
 MAX_NODES, MAX_TIME_S = 10**7, 3600.0
 
@@ -79,6 +95,9 @@ class SensingOptions:
     sensing_tol: float = 1e-7
     channel_aware: bool | None = None
     deadline_ms: float | None = None
+    epistemic: bool = False
+    epistemic_weight: float = 1.0
+    map_knowledge: str = "learned"
     bound: str | None = None  # deprecated alias of relaxation
 
     def __post_init__(self):
@@ -116,6 +135,26 @@ class SensingOptions:
         if self.channel_aware is not None:
             s(self, "channel_aware", as_bool("channel_aware", self.channel_aware))
         s(self, "deadline_ms", check_deadline(self.deadline_ms))
+        s(self, "epistemic", as_bool("epistemic", self.epistemic))
+        w = as_positive("epistemic_weight", self.epistemic_weight, allow_zero=True)
+        if w > MAX_EPISTEMIC_WEIGHT:
+            raise ConfigError(
+                f"expected at most {MAX_EPISTEMIC_WEIGHT:g} nats, got {w:g}", "epistemic_weight"
+            )
+        s(self, "epistemic_weight", w)
+        s(self, "map_knowledge", as_choice("map_knowledge", self.map_knowledge, MAP_KNOWLEDGE))
+        if self.epistemic and self.relaxation == "clarabel":
+            raise ConfigError(
+                "not available with relaxation = 'clarabel' (the conic program has no"
+                " information-gain term; use 'riccati')",
+                field="epistemic",
+            )
+        if self.epistemic and self.map_knowledge != "learned":
+            raise ConfigError(
+                f"only read with map_knowledge = 'learned' (a {self.map_knowledge!r} map is"
+                " not learned)",
+                field="epistemic",
+            )
         if self.deadline_ms is not None and self.sensing == "coupled" and self.integer != "exact":
             raise ConfigError(
                 "only read with integer = 'exact' (the search it stops) or sensing = 'joint'",

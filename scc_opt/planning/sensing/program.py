@@ -314,14 +314,23 @@ class CoupledSensing:
         return Relaxation(s, lb, st, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ integer search
-    def set_channel(self, info_coeff=None, aoa_variance=None) -> None:
+    def set_channel(self, info_coeff=None, aoa_variance=None, epistemic=None) -> None:
         """Plan the next :meth:`solve` calls with these ``a_tau`` (N,) (and angle variances);
-        ``None`` for both restores the construction-time channel. Like a cvxpy Parameter,
-        only the data change: the weights and the conic program are kept."""
+        ``None`` for both restores the construction-time channel. ``epistemic`` (a
+        :class:`~.information.MapInformation`) adds the information gain about the map
+        (design.md, "Channel-map learning"); None: none. Like a cvxpy Parameter, only the
+        data change: the weights and the conic program are kept."""
         if info_coeff is None and aoa_variance is None:
             model = self._default_model
         else:
             model = self._default_model.with_channel(info_coeff, aoa_variance)
+        if epistemic is not None:
+            if self._conic is not None and self.relaxation == "clarabel":
+                raise ConfigError(
+                    "the conic relaxation has no information-gain term (use 'riccati')",
+                    field="relaxation",
+                )
+            model = model.with_epistemic(epistemic)
         self.objective_model = model
         if self._conic is not None:
             self._conic.obj = model

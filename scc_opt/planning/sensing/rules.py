@@ -16,10 +16,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...core import clock
+from ...inference import clamp_to_grid, planned_cov
 from ...model import Scenario
+from .information import MapInformation
 from .program import CoupledSensing
 
-__all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule"]
+__all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule", "polar_to_xy"]
+
+
+def polar_to_xy(mean) -> tuple[np.ndarray, np.ndarray]:
+    """``(X, Y) = (rho cos psi, rho sin psi)`` of states ``mean`` (N, 4): where a state is
+    on the map (design.md, "Channel models")."""
+    m = np.asarray(mean, dtype=float)
+    return m[:, 0] * np.cos(m[:, 1]), m[:, 0] * np.sin(m[:, 1])
 
 
 @dataclass(eq=False, slots=True)
@@ -44,6 +53,9 @@ class GoalPriorRule:
         self.k_star = scenario.k_star(k_min, k_max)
         self._k = np.full(horizon, self.k_star)
 
+    def use_map(self, scenario, belief=None) -> None:
+        """``k*`` does not depend on the channel: nothing to update."""
+
     def decide(self, W, mean=None, deadline=None) -> SensingDecision:
         """The same ``k*`` whatever the belief and trajectory (``log det R(k, x)`` separates
         into a ``log k`` and a ``log gamma(x)`` part, so the argmin does not move)."""
@@ -64,11 +76,38 @@ class CoupledRule:
     (status ``deadline``, with its certified bound and gap).
     """
 
-    def __init__(self, program: CoupledSensing, channel_aware: bool = True):
+    def __init__(
+        self,
+        program: CoupledSensing,
+        channel_aware: bool = True,
+        epistemic: bool = False,
+        epistemic_weight: float = 1.0,
+    ):
         self.program = program
         sens = program.scenario.sensing
         self.channel_aware = bool(channel_aware) and sens.varying
+        self.epistemic = bool(epistemic)
+        self.epistemic_weight = float(epistemic_weight)
+        self.map_belief = None
         self._fallback = GoalPriorRule(program.scenario, program.N, program.k_min, program.k_max)
+
+    def use_map(self, scenario, belief=None) -> None:
+        """Plan over ``scenario`` (the base station's current view of a learned map) and,
+        with ``epistemic``, for what the readings will teach about ``belief`` (a
+        :class:`~scc_opt.inference.MapBelief`; design.md, "Channel-map learning")."""
+        self.program.scenario = scenario
+        self.map_belief = belief if self.epistemic else None
+
+    def map_information(self, mean) -> MapInformation | None:
+        """The epistemic term along the planned means ``mean`` (N, 4) (positions off the
+        grid read its edge), or None (not epistemic, no belief yet, or ``mean`` not
+        finite)."""
+        b = self.map_belief
+        if b is None or mean is None or not np.all(np.isfinite(mean)):
+            return None
+        xy = clamp_to_grid(b, np.column_stack(polar_to_xy(mean)))
+        s = self.program.scenario.sensing.snr_reading_std_db
+        return MapInformation(planned_cov(b, xy), s * s, self.epistemic_weight)
 
     def channel_along(self, mean) -> tuple:
         """``(a_tau, aoa variance_tau)`` along the planned means ``mean`` (N, 4), or
@@ -86,7 +125,7 @@ class CoupledRule:
         if clock.passed(deadline):
             return SensingDecision(self._fallback.decide(W).k, status="fallback:deadline")
         a, f2 = self.channel_along(mean)
-        self.program.set_channel(a, f2)
+        self.program.set_channel(a, f2, self.map_information(mean))
         res = self.program.solve(W, deadline=deadline)
         k = np.asarray(res.k, dtype=float)
         p = self.program
@@ -127,4 +166,6 @@ def make_rule(scenario: Scenario, opts, horizon: int, k_max: int, terminal_Q):
             terminal_Q=terminal_Q,
         ),
         channel_aware=opts.channel_aware is not False,
+        epistemic=opts.epistemic,
+        epistemic_weight=opts.epistemic_weight,
     )
