@@ -87,6 +87,8 @@ OUTPUT_NAMES = (
     "channel_map.png",
     "k_zones.png",
     "uav_costs.png",
+    "map_learning.png",
+    "flight_costs.png",
 )
 #: The entry of a JSON output file that says the tool wrote it (and may replace it).
 BENCH_MARK = {"written_by": "scc-opt bench"}

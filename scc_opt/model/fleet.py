@@ -142,12 +142,14 @@ class Fleet:
                 ("dropout_prob", sens.dropout_prob > 0),
                 ("outlier_prob", sens.outlier_prob > 0),
                 ("gate_prob", sc.gate_prob is not None),
+                ("channel", sens.channel == "learned"),
             ):
                 if on:
                     where = key if key not in ov[i] else f"uav[{i}].{key}"
                     raise ConfigError(
-                        "the fault model and the innovation gate are not supported by the"
-                        ' fleet loop (design.md, "Fleet"); leave it at its default',
+                        "the fault model, the innovation gate and a learned channel map are"
+                        ' not supported by the fleet loop (design.md, "Fleet"); leave it at'
+                        " its default",
                         where,
                     )
         s(self, "uav_overrides", ov)

@@ -41,9 +41,10 @@ def _map_or_none(key: str, value):
     try:
         return load_channel_map(as_path(key, value))
     except ConfigError as exc:
-        if exc.source:  # the map file's own error: name the file and its field
+        if exc.source and exc.field:  # the map file's own error: name the file and its field
             raise
-        raise ConfigError(exc.reason, field=key) from None
+        reason = f"{exc.source}: {exc.reason}" if exc.source else exc.reason  # e.g. not found
+        raise ConfigError(reason, field=key) from None
 
 
 @dataclass(frozen=True, eq=False)

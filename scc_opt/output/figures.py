@@ -86,6 +86,8 @@ def figures_of(out: Path, exp: Experiment, summary: dict, results: list[dict]) -
 
     if exp.scenario.sensing.varying and all("snr" in tr for _, tr in all_traces):
         names += _channel_figures(out, exp, all_traces, plt)
+    if any("map_mean" in tr for _, tr in all_traces):
+        names += _learning_figures(out, exp, summary, all_traces, plt)
 
     rows = summary["rows"]
     if "alpha" in exp.sweep and len(exp.sweep["alpha"]) > 1:
@@ -160,6 +162,101 @@ def figures_of(out: Path, exp: Experiment, summary: dict, results: list[dict]) -
         plt.close(fig)
         names.append("horizon.png")
     return names
+
+
+def _learning_figures(out: Path, exp: Experiment, summary: dict, all_traces, plt) -> list[str]:
+    """design.md, "Channel-map learning": per true map, the posterior mean and std after
+    flights 1, 2 and F beside the true map with the flown trajectories (the first learning
+    row of a ``[[closure]]``, else the first row with a map belief); total J per flight."""
+    names = []
+    learners = [c["learned"] for c in exp.closure]
+    points = list(dict.fromkeys(row.scenario_point for row, _ in all_traces))[:3]
+    picks = []
+    for point in points:
+        cands = [(r, tr) for r, tr in all_traces if r.scenario_point == point and "map_mean" in tr]
+        pref = [(r, tr) for r, tr in cands if r.planner.name in learners]
+        if pref or cands:
+            picks.append((pref or cands)[0])
+    if picks:
+        F = picks[0][1]["map_mean"].shape[0]
+        shown = sorted({0, min(1, F - 1), F - 1})
+        ncol = 1 + len(shown)
+        fig, axs = plt.subplots(
+            2 * len(picks), ncol, figsize=(3.1 * ncol, 5.6 * len(picks)), squeeze=False
+        )
+        for i, (row, tr) in enumerate(picks):
+            bx, by = tr["map_x"], tr["map_y"]
+            BX, BY = np.meshgrid(bx, by)
+            truth = row.scenario.sensing.true_map.offset(BX, BY)
+            lim = max(float(np.abs(truth).max()), float(np.abs(tr["map_mean"]).max()), 1.0)
+            smax = row.scenario.sensing.map_prior_std_db
+            top, bot = axs[2 * i], axs[2 * i + 1]
+            im = top[0].pcolormesh(BX, BY, truth, cmap="RdBu", vmin=-lim, vmax=lim)
+            top[0].set_title(f"true map ({row.label})", fontsize=7)
+            for f in range(F):
+                x = tr["flight_x"][f]
+                bot[0].plot(x[:, 0] * np.cos(x[:, 1]), x[:, 0] * np.sin(x[:, 1]), lw=0.8)
+            bot[0].set_title("flown trajectories, flights 1..F", fontsize=7)
+            bot[0].set_xlim(bx[0], bx[-1])
+            bot[0].set_ylim(by[0], by[-1])
+            for j, f in enumerate(shown, start=1):
+                mean = tr["map_mean"][f].reshape(BX.shape)
+                std = tr["map_std"][f].reshape(BX.shape)
+                top[j].pcolormesh(BX, BY, mean, cmap="RdBu", vmin=-lim, vmax=lim)
+                top[j].set_title(f"posterior mean after flight {f + 1}", fontsize=7)
+                ims = bot[j].pcolormesh(BX, BY, std, cmap="viridis", vmin=0, vmax=smax)
+                bot[j].set_title(f"posterior std after flight {f + 1}", fontsize=7)
+                for g in range(f + 1):
+                    x = tr["flight_x"][g]
+                    for ax in (top[j], bot[j]):
+                        ax.plot(x[:, 0] * np.cos(x[:, 1]), x[:, 0] * np.sin(x[:, 1]), "k", lw=0.4)
+            for ax in (*top, *bot):
+                ax.set_aspect("equal")
+                ax.tick_params(labelsize=6)
+            fig.colorbar(im, ax=top.tolist(), label="offset [dB]", fraction=0.02)
+            fig.colorbar(ims, ax=bot.tolist(), label="std [dB]", fraction=0.02)
+        fig.suptitle(f"Map belief over flights (seed {exp.seeds[0]})", fontsize=9)
+        fig.savefig(out / "map_learning.png", dpi=110)
+        plt.close(fig)
+        names.append("map_learning.png")
+
+    rows = [r for r in summary["rows"] if "per_flight" in r]
+    pts = list(dict.fromkeys(row.scenario_point for row in exp.rows))[:3]
+    if rows:
+        fig, axs = plt.subplots(1, len(pts), figsize=(5.5 * len(pts), 4), squeeze=False)
+        for ax, point in zip(axs[0], pts, strict=True):
+            for row, rs in zip(exp.rows, summary["rows"], strict=True):
+                if row.scenario_point != point or "per_flight" not in rs:
+                    continue
+                pf = rs["per_flight"]
+                f = [e["flight"] for e in pf]
+                m = np.array([e["total_cost"]["mean"] for e in pf])
+                lo = np.array([e["total_cost"]["ci95"][0] for e in pf])
+                hi = np.array([e["total_cost"]["ci95"][1] for e in pf])
+                ax.errorbar(
+                    f,
+                    m,
+                    yerr=[m - lo, hi - m],
+                    capsize=3,
+                    marker="o",
+                    ms=3,
+                    lw=1,
+                    label=row.planner.name,
+                )
+            ax.set_xlabel("flight")
+            ax.set_ylabel("total J per flight (mean, 95% CI)")
+            ax.set_title(", ".join(f"{k}={_short(v)}" for k, v in point) or exp.name, fontsize=8)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=6)
+        fig.tight_layout()
+        fig.savefig(out / "flight_costs.png", dpi=110)
+        plt.close(fig)
+        names.append("flight_costs.png")
+    return names
+
+
+def _short(v) -> str:
+    return Path(v).stem if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
 
 
 def _zone_spans(t: np.ndarray, snr: np.ndarray, nominal: float):

@@ -150,8 +150,9 @@ def decode_result(doc: dict) -> dict:
             "cum_control": np.asarray(tr["cum_control"], dtype=float),
             "cum_sensing": np.asarray(tr["cum_sensing"], dtype=float),
         }
-        if "snr" in tr:
-            out["trace"]["snr"] = np.asarray(tr["snr"], dtype=float)
+        for key in ("snr", "flight_x", "map_x", "map_y", "map_mean", "map_std"):
+            if key in tr:  # a varying channel; flights and a learned map
+                out["trace"][key] = np.asarray(tr[key], dtype=float)
     return out
 
 
