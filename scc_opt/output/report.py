@@ -112,6 +112,50 @@ def _match_ref(ref: dict, row: dict) -> bool:
     return True
 
 
+def _flight_lines(summary: dict) -> list[str]:
+    """Per-flight total J, the map's calibration and the closures (design.md, "Channel-map
+    learning"); nothing without flights."""
+    flown = [r for r in summary["rows"] if "per_flight" in r]
+    if not flown:
+        return []
+    F = len(flown[0]["per_flight"])
+    lines = [
+        "",
+        "## Per flight (total J, mean [95% CI] over seeds; map: 95% coverage on visited nodes)",
+        "",
+        "| planner | params | " + " | ".join(f"flight {f + 1}" for f in range(F)) + " |",
+        "|---|---|" + "---|" * F,
+    ]
+    for r in flown:
+        cells = []
+        for e in r["per_flight"]:
+            cov = (e.get("map") or {}).get("coverage95")
+            cells.append(_ci(e["total_cost"]) + ("" if cov is None else f"; map {cov:.2f}"))
+        lines.append(f"| {r['planner']} | {_params(r['params'])} | " + " | ".join(cells) + " |")
+    closures = summary.get("closure") or []
+    if closures:
+        lines += [
+            "",
+            "## Closure (J_blind - J_learned) / (J_blind - J_oracle) [95% bootstrap CI]",
+            "",
+            "| learned | blind | oracle | params | "
+            + " | ".join(f"flight {f + 1}" for f in range(F))
+            + " | all flights |",
+            "|---|---|---|---|" + "---|" * (F + 1),
+        ]
+        for c in closures:
+            cells = [
+                f"{e['closure']:.3f} [{e['ci95'][0]:.3f}, {e['ci95'][1]:.3f}]"
+                for e in c.get("per_flight", []) + [c["cumulative"]]
+            ]
+            lines.append(
+                f"| {c['learned']} | {c['blind']} | {c['oracle']} | {_params(c['params'])} | "
+                + " | ".join(cells)
+                + " |"
+            )
+    return lines
+
+
 def render_report(exp: Experiment, summary: dict, figures: list[str]) -> str:
     lines = [f"# Experiment `{summary['experiment']}`", ""]
     if summary.get("description"):
@@ -185,6 +229,7 @@ def render_report(exp: Experiment, summary: dict, figures: list[str]) -> str:
                 mk = v["mean_k"]
                 cells.append("-" if mk is None else f"{mk:.2f} ({v['steps']} steps)")
             lines.append(f"| {r['planner']} | {_params(r['params'])} | " + " | ".join(cells) + " |")
+    lines += _flight_lines(summary)
     tracked = [r for r in summary["rows"] if "tracking" in r]
     if tracked:
         lines += [
