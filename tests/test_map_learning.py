@@ -418,3 +418,25 @@ def test_a_learning_experiment_end_to_end(tmp_path):
     for a, b in zip(docs[0]["rows"], docs[1]["rows"], strict=True):
         assert a["per_flight"] == b["per_flight"] and a["total_cost"] == b["total_cost"]
     assert docs[0]["closure"] == docs[1]["closure"]
+
+
+def test_bench_runs_a_learned_scenario(tmp_path):
+    # the bench's recorder hands each step's map view to the planner it wraps
+    out = tmp_path / "bench.json"
+    scen = ROOT / "experiments" / "scenarios" / "ckm-learning.toml"
+    args = ["bench", "--scenario", str(scen), "--planners", "coupled-ra-n10-epistemic"]
+    assert cli.main([*args, "--steps", "3", "--repeat", "1", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["rows"][0]["planner"] == "coupled-ra-n10-epistemic"
+
+
+def test_the_recorder_forwards_the_map():
+    from scc_opt.bench.planners import _Recorder
+
+    sc = learned(steps=4)
+    inner = load_planner("coupled-ra-n10-epistemic", sc)
+    rec = _Recorder(inner)
+    assert rec.map_knowledge == "learned"
+    run = simulate(sc, rec, 0)
+    assert inner.rule.map_belief is not None and inner.rule.map_belief.readings == 3
+    assert run.map_belief.readings == 4

@@ -82,6 +82,7 @@ class _Recorder(Planner):
     def __init__(self, inner: Planner):
         super().__init__(inner.scenario, inner.options, inner.name)
         self.inner = inner
+        self.map_knowledge = inner.map_knowledge  # a learned map: the inner planner's
         self.update_s: list[float] = []
         self.reported_s: list[float] = []
         self.scp_iters: list[float] = []
@@ -91,6 +92,9 @@ class _Recorder(Planner):
         self.update_s.clear()
         self.reported_s.clear()
         self.scp_iters.clear()
+
+    def use_map(self, scenario, belief=None):
+        self.inner.use_map(scenario, belief)
 
     def plan(self, belief, step):
         p = self.inner.plan(belief, step)
