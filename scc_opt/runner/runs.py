@@ -194,10 +194,11 @@ def flights_result(spec: RunSpec, planner) -> dict:
         "nodes_mean": float(np.mean([p["nodes_mean"] for p in per])),
     }
     x_des = sc.desired(np.arange(spec.steps + 1))
+    # RMS over the steps 1..T of every flight (tracking_errors drops the first row)
     out["tracking"] = tracking_errors(
-        np.concatenate([r.x for r in runs]),
-        np.concatenate([r.means for r in runs]),
-        np.concatenate([x_des] * len(runs)),
+        np.concatenate([runs[0].x[:1], *(r.x[1:] for r in runs)]),
+        np.concatenate([runs[0].means[:1], *(r.means[1:] for r in runs)]),
+        np.concatenate([x_des[:1], *([x_des[1:]] * len(runs))]),
     )
     learned = sc.sensing.channel == "learned"
     prior_std = sc.sensing.map_prior_std_db if learned else None

@@ -462,7 +462,11 @@ class _MapLearning:
         # slope of the subtracted path-loss dB in (X, Y): 10/ln10 g'/g along p / rho
         d_db = 10.0 / math.log(10.0) * float(dgain) / float(gain)
         extra = d_db * p_hat / rho if rho > 0 else None  # z carries db(g(rho)) - db(g(rho_hat))
-        self.belief = update_map(self.belief, p_hat, P_pos, z, k, self.std, extra)
+        try:
+            self.belief = update_map(self.belief, p_hat, P_pos, z, k, self.std, extra)
+        except ConfigError:  # a non-finite reading or position covariance: not used
+            self.readings[t] = math.nan
+            return
         self.view = self.scenario.believed(self.belief.mean.reshape(self.belief.shape))
 
 
