@@ -78,9 +78,11 @@ def test_a_fleet_file_names_its_channel_map_relative_to_itself(tmp_path, monkeyp
     assert fl.uavs[1].sensing.channel == "map" and fl.uavs[0].sensing.channel == "constant"
     direct = so.load_channel_map(tmp_path / "maps" / "ckm.toml")
     np.testing.assert_array_equal(fl.uavs[1].sensing.channel_map.offset_db, direct.offset_db)
-    # a map that is not there: the message names the UAV entry and the resolved path
+    # a map that is not there: the message names the UAV entry's field and the resolved path
     (tmp_path / "fleets" / "fl.toml").write_text(body.replace("../maps/", "../nomaps/"))
-    with pytest.raises(ConfigError, match=r"field 'uav\[1\]': .*nomaps.*ckm.toml: file not found"):
+    with pytest.raises(
+        ConfigError, match=r"field 'uav\[1\]\.channel_map': .*nomaps.*ckm.toml: file not found"
+    ):
         load_fleet(tmp_path / "fleets" / "fl.toml")
 
 

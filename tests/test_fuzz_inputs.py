@@ -355,7 +355,10 @@ def test_random_out_targets_never_destroy_a_users_file(capsys, targets):
 def test_the_generators_make_valid_and_invalid_configs(capsys):
     """The fuzzers reach both outcomes (else they would test nothing)."""
     codes = set()
-    for src in EXPERIMENTS[:2]:
+    # two files that name no file of their own (copied alone to a temporary folder)
+    alone = [p for p in EXPERIMENTS if p.stem in ("coupled-alpha-sweep", "paper-table")]
+    assert len(alone) == 2
+    for src in alone:
         for text in (src.read_bytes(), b"planners = 5\n"):
             with tempfile.TemporaryDirectory() as d:
                 (Path(d) / "exp.toml").write_bytes(text)

@@ -440,3 +440,21 @@ def test_the_recorder_forwards_the_map():
     run = simulate(sc, rec, 0)
     assert inner.rule.map_belief is not None and inner.rule.map_belief.readings == 3
     assert run.map_belief.readings == 4
+
+
+def test_a_swept_path_names_the_row_as_written_wherever_the_experiment_is_run(tmp_path):
+    # params and the fingerprint must not depend on how the experiment's path was given
+    import contextlib
+
+    from scc_opt.runner.experiment import load_experiment
+    from scc_opt.runner.runstore import experiment_hash
+
+    exp = ROOT / "experiments" / "ckm-learning.toml"
+    a = load_experiment(exp, seeds=1)
+    with contextlib.chdir(ROOT):
+        b = load_experiment("experiments/ckm-learning.toml", seeds=1)
+    assert experiment_hash(a) == experiment_hash(b)
+    maps = {r.params["true_map"] for r in a.rows}
+    assert maps == {"maps/ckm-zones.toml", "maps/ckm-ridge.toml"}
+    ridge = [r for r in a.rows if r.params["true_map"] == "maps/ckm-ridge.toml"][0]
+    assert ridge.scenario.sensing.true_map.source.endswith("ckm-ridge.toml")

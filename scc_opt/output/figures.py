@@ -187,12 +187,14 @@ def _learning_figures(out: Path, exp: Experiment, summary: dict, all_traces, plt
         for i, (row, tr) in enumerate(picks):
             bx, by = tr["map_x"], tr["map_y"]
             BX, BY = np.meshgrid(bx, by)
-            truth = row.scenario.sensing.true_map.offset(BX, BY)
+            FX, FY = np.meshgrid(np.linspace(bx[0], bx[-1], 161), np.linspace(by[0], by[-1], 161))
+            truth = row.scenario.sensing.true_map.offset(FX, FY)  # finely: the map as drawn
             lim = max(float(np.abs(truth).max()), float(np.abs(tr["map_mean"]).max()), 1.0)
             smax = row.scenario.sensing.map_prior_std_db
             top, bot = axs[2 * i], axs[2 * i + 1]
-            im = top[0].pcolormesh(BX, BY, truth, cmap="RdBu", vmin=-lim, vmax=lim)
-            top[0].set_title(f"true map ({row.label})", fontsize=7)
+            im = top[0].pcolormesh(FX, FY, truth, cmap="RdBu", vmin=-lim, vmax=lim)
+            where = Path(str(row.params.get("true_map", ""))).stem
+            top[0].set_title(f"true map {where} ({row.planner.name})", fontsize=7)
             for f in range(F):
                 x = tr["flight_x"][f]
                 bot[0].plot(x[:, 0] * np.cos(x[:, 1]), x[:, 0] * np.sin(x[:, 1]), lw=0.8)

@@ -427,10 +427,12 @@ def _build_rows(
     scen_keys = _scenario_keys(base)
     for combo in itertools.product(*(sweep[k] for k in keys)):
         point = dict(zip(keys, combo, strict=True))
+        # the values as written name the row (params, pairing, the fingerprint: the same
+        # whatever the folder the experiment is run from); paths resolve for the scenario
         scen_over = {k: v for k, v in point.items() if k in scen_keys}
-        scen_over = resolve_paths(scen_over, Path(src).parent)
         try:
-            scen = base.replace(**scen_over) if scen_over else base
+            resolved = resolve_paths(scen_over, Path(src).parent)
+            scen = base.replace(**resolved) if scen_over else base
         except ConfigError as exc:
             field = f"sweep.{exc.field}" if exc.field else "sweep"
             raise ConfigError(exc.reason, field, src) from None
