@@ -16,6 +16,7 @@ only learns where it flies sees the ridge's flank, 35 m from its track, through 
 from pathlib import Path
 
 import numpy as np
+from make_ckm_zones import write_map  # the same grid and file layout (run from the root)
 
 SHADOW_DB, RIDGE_DB = -8.0, 8.0
 SHADOW_RANGE, SHADOW_WIDTH = 100.0, 25.0
@@ -37,22 +38,13 @@ def offset_db(X, Y):
 
 
 def main(path=Path("experiments/maps/ckm-ridge.toml")):
-    x = np.arange(-250.0, 250.0 + 1e-9, 10.0)
-    y = x.copy()
-    Xg, Yg = np.meshgrid(x, y)  # rows follow y, columns follow x
-    o = offset_db(Xg, Yg)
-    lines = [
-        "# Second CKM of the ckm-learning experiment: SNR offset in dB, BS at the origin",
-        "# (written by scripts/make_ckm_ridge.py). A -8 dB shadow on the 100 m circle and a",
-        "# +8 dB ridge at 135 m, both over the azimuths 1.6 to 2.6 rad.",
-        'description = "ckm-ridge: -8 dB shadow on the track, +8 dB ridge 35 m outside it"',
-        "x = [" + ", ".join(f"{v:g}" for v in x) + "]",
-        "y = [" + ", ".join(f"{v:g}" for v in y) + "]",
-        "offset_db = [",
+    comments = [
+        "Second CKM of the ckm-learning experiment: SNR offset in dB, BS at the origin",
+        "(written by scripts/make_ckm_ridge.py). A -8 dB shadow on the 100 m circle and a",
+        "+8 dB ridge at 135 m, both over the azimuths 1.6 to 2.6 rad.",
     ]
-    lines += ["  [" + ", ".join(f"{v:.4f}" for v in row) + "]," for row in o]
-    lines.append("]")
-    path.write_text("\n".join(lines) + "\n")
+    description = "ckm-ridge: -8 dB shadow on the track, +8 dB ridge 35 m outside it"
+    write_map(path, comments, description, offset_db)
 
 
 if __name__ == "__main__":

@@ -32,16 +32,15 @@ def offset_db(X, Y):
     return POOR_DB * sector(phi, POOR_CENTRE) + GOOD_DB * sector(phi, GOOD_CENTRE)
 
 
-def main(path=Path("experiments/maps/ckm-zones.toml")):
+def write_map(path: Path, comments: list[str], description: str, offset) -> None:
+    """Write a map file: ``offset(X, Y)`` (dB) on the 10 m grid over [-250, 250]^2 m, with
+    the ``comments`` lines (without ``#``) and ``description`` on top."""
     x = np.arange(-250.0, 250.0 + 1e-9, 10.0)
     y = x.copy()
     Xg, Yg = np.meshgrid(x, y)  # rows follow y, columns follow x
-    o = offset_db(Xg, Yg)
-    lines = [
-        "# CKM of the ckm-zones scenario: SNR offset in dB, BS at the origin (written by",
-        "# scripts/make_ckm_zones.py). A -12 dB blockage over the azimuth sector centred on",
-        "# 3 pi/4 and a +6 dB zone centred on 7 pi/4, each pi/2 wide with 0.3 rad smooth edges.",
-        'description = "ckm-zones: -12 dB blockage at 3pi/4, +6 dB at 7pi/4"',
+    o = offset(Xg, Yg)
+    lines = [f"# {c}" for c in comments] + [
+        f'description = "{description}"',
         "x = [" + ", ".join(f"{v:g}" for v in x) + "]",
         "y = [" + ", ".join(f"{v:g}" for v in y) + "]",
         "offset_db = [",
@@ -49,6 +48,15 @@ def main(path=Path("experiments/maps/ckm-zones.toml")):
     lines += ["  [" + ", ".join(f"{v:.4f}" for v in row) + "]," for row in o]
     lines.append("]")
     path.write_text("\n".join(lines) + "\n")
+
+
+def main(path=Path("experiments/maps/ckm-zones.toml")):
+    comments = [
+        "CKM of the ckm-zones scenario: SNR offset in dB, BS at the origin (written by",
+        "scripts/make_ckm_zones.py). A -12 dB blockage over the azimuth sector centred on",
+        "3 pi/4 and a +6 dB zone centred on 7 pi/4, each pi/2 wide with 0.3 rad smooth edges.",
+    ]
+    write_map(path, comments, "ckm-zones: -12 dB blockage at 3pi/4, +6 dB at 7pi/4", offset_db)
 
 
 if __name__ == "__main__":
