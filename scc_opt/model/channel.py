@@ -37,6 +37,7 @@ __all__ = [
     "ChannelMap",
     "load_channel_map",
     "map_grid",
+    "polar_to_xy",
     "CHANNELS",
     "RHO_CLAMP",
     "MAX_OFFSET_DB",
@@ -217,6 +218,13 @@ def load_channel_map(path: str | Path) -> ChannelMap:
         if key not in data:
             raise ConfigError("missing required key", field=key, source=src)
     return ChannelMap(data["x"], data["y"], data["offset_db"], source=src)
+
+
+def polar_to_xy(states) -> tuple[np.ndarray, np.ndarray]:
+    """``(X, Y) = (rho cos psi, rho sin psi)`` of states ``[rho, psi, ...]`` (n, >= 2) or one
+    state: where a state is on the map."""
+    s = np.asarray(states, dtype=float)
+    return s[..., 0] * np.cos(s[..., 1]), s[..., 0] * np.sin(s[..., 1])
 
 
 def path_loss_gain(rho, ref_range: float, exponent: float):

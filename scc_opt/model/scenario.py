@@ -44,7 +44,7 @@ from ..core.validation import (
     short_repr,
 )
 from ..core.validation import set_field as _set
-from .channel import RHO_CLAMP
+from .channel import RHO_CLAMP, polar_to_xy
 from .dims import NU, NX
 from .dynamics import Dynamics, GoalPrior, Trajectory
 from .sensing import SensingModel
@@ -227,7 +227,7 @@ class Scenario:
         (readings are attributed to positions on it; design.md, "Channel-map learning")."""
         x, y, _ = self.sensing.map_nodes
         xd = np.vstack([self.x0[None, :], self.desired(np.arange(self.steps + 1))])
-        X, Y = xd[:, 0] * np.cos(xd[:, 1]), xd[:, 0] * np.sin(xd[:, 1])
+        X, Y = polar_to_xy(xd)
         out = (X < x[0]) | (X > x[-1]) | (Y < y[0]) | (Y > y[-1])
         if np.any(out):
             t = int(np.argmax(out))

@@ -64,6 +64,7 @@ from ..core import clock
 from ..core.errors import ConfigError
 from ..core.validation import as_int, as_positive
 from ..inference import Belief, clamp_to_grid, information_gain_grad
+from ..model.channel import polar_to_xy
 from .base import Plan, PlannerOptions
 from .control.options import ControlOptions
 from .control.prediction import planned_means
@@ -71,7 +72,7 @@ from .control.risk_ambiguity import RiskAmbiguityLoop
 from .qp_planner import QPPlanner
 from .registry import register
 from .sensing.options import SensingOptions, resolve_k_bounds
-from .sensing.rules import make_rule, polar_to_xy
+from .sensing.rules import make_rule
 
 __all__ = ["JointOptions", "JointPlanner", "SCPResult", "MAX_SHRINKS"]
 

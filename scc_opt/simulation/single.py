@@ -41,13 +41,19 @@ from ..core.errors import ConfigError, SimulationError
 from ..core.validation import MAX_SEED, MAX_STEPS, as_int, short_repr
 from ..inference import (
     Belief,
+    clamp_to_grid,
     innovation_nis,
+    inside_grid,
+    map_prior,
     measurement_update,
+    position_xy,
     predict,
     selected_rows,
     selection_index,
+    update_map,
 )
 from ..model import Scenario
+from ..model.channel import path_loss_gain, polar_to_xy
 from ..planning.base import Planner
 from .record import RunRecord, batch_control_costs
 
@@ -404,8 +410,6 @@ class _MapLearning:
     """
 
     def __init__(self, scenario, planner, seed, flight, T, belief):
-        from ..inference import map_prior  # only a learned channel needs the map belief
-
         self.scenario = scenario
         sens = scenario.sensing
         self.sens = sens
@@ -434,18 +438,13 @@ class _MapLearning:
         """The filter's ``(sigma_r^2, sigma_theta^2)`` at the predicted mean."""
         sr2, st2 = self.view.sensing.variances(k, m_pred)
         if self.expected:
-            from ..inference import clamp_to_grid
-
-            p = clamp_to_grid(self.belief, _xy(m_pred))
+            p = clamp_to_grid(self.belief, np.column_stack(polar_to_xy(m_pred[None, :])))
             var = float(self.belief.offset_var(p)[0])
             sr2 = sr2 * math.exp(0.5 * (math.log(10.0) / 10.0) ** 2 * var)
         return sr2, st2
 
     def read(self, t, snr_true, k, m_pred, W_pred) -> None:
         """Record step ``t``'s reading; update the belief and the view if learning."""
-        from ..inference import inside_grid, position_xy, update_map
-        from ..model.channel import path_loss_gain
-
         sens = self.sens
         z_db = 10.0 * math.log10(snr_true) + self.std / math.sqrt(k) * self.noise[t]
         gain, dgain = path_loss_gain(m_pred[0], sens.ref_range, sens.path_loss_exponent)
@@ -468,10 +467,6 @@ class _MapLearning:
             self.readings[t] = math.nan
             return
         self.view = self.scenario.believed(self.belief.mean.reshape(self.belief.shape))
-
-
-def _xy(m) -> np.ndarray:
-    return np.array([[m[0] * math.cos(m[1]), m[0] * math.sin(m[1])]])
 
 
 def _non_finite(u, x, m, W, jc, vfe) -> str:

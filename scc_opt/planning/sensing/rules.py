@@ -18,17 +18,11 @@ import numpy as np
 from ...core import clock
 from ...inference import clamp_to_grid, planned_cov
 from ...model import Scenario
+from ...model.channel import polar_to_xy
 from .information import MapInformation
 from .program import CoupledSensing
 
-__all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule", "polar_to_xy"]
-
-
-def polar_to_xy(mean) -> tuple[np.ndarray, np.ndarray]:
-    """``(X, Y) = (rho cos psi, rho sin psi)`` of states ``mean`` (N, 4): where a state is
-    on the map (design.md, "Channel models")."""
-    m = np.asarray(mean, dtype=float)
-    return m[:, 0] * np.cos(m[:, 1]), m[:, 0] * np.sin(m[:, 1])
+__all__ = ["SensingDecision", "GoalPriorRule", "CoupledRule", "make_rule"]
 
 
 @dataclass(eq=False, slots=True)
