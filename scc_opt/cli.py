@@ -17,6 +17,10 @@ Commands
     Rebuild ``report.md`` and the figures from the runs saved in ``RESULTS_DIR``.
 ``scc-opt list``
     The planners and experiments names resolve to, and where each comes from.
+``scc-opt map sionna --scene S --bs X Y Z --altitude H --out MAP.toml [...]``
+    Ray-trace a channel map with Sionna RT (the ``rt`` extra) and write it as a CKM.
+``scc-opt map show MAP.toml [--results DIR] [--out PNG]``
+    Draw a map with the paper's circle and, optionally, a results folder's trajectories.
 ``scc-opt bench [--planners P ...] [--steps S] [--repeat R] [--scenario S] [--load N] ...``
     Per-step plan latency of planners on the paper scenario (or ``--scenario``), beside
     ``--load`` busy processes; also ``[--out F] [--compare]``.
@@ -157,6 +161,116 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _check_range(opt: str, value: float, lo: float, hi: float) -> float:
+    """``value`` if finite and within ``[lo, hi]``, else a one-line error naming ``opt``."""
+    import math
+
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ConfigError(f"expected a number in [{lo:g}, {hi:g}], got {value!r}", field=opt)
+    return float(value)
+
+
+def _cmd_map_sionna(args) -> int:
+    from .core.files import check_output_file, owned_by_marker, write_owned_file
+    from .model.channel import map_toml
+    from .model.raytrace import MAP_FILE_MARK, compute_radio_map, from_sionna
+
+    bs = [_check_range("--bs", v, -1e6, 1e6) for v in args.bs]
+    alt = _check_range("--altitude", args.altitude, -1e4, 1e5)
+    freq = _check_range("--frequency", args.frequency, 1e6, 1e12)
+    size = _check_range("--size", args.size, 1.0, 1e5)
+    cell = _check_range("--cell", args.cell, 1e-2, size)
+    cells = round(size / cell)
+    if not 2 <= cells <= 1000 or abs(cells * cell - size) > 1e-6 * size:
+        raise ConfigError(
+            f"expected --size a multiple of --cell with 2 to 1000 cells per axis, got"
+            f" {size:g} / {cell:g}",
+            field="--cell",
+        )
+    samples = int(_check_range("--samples", args.samples, 1e3, 1e10))
+    depth = int(_check_range("--max-depth", args.max_depth, 0, 20))
+    lo, hi = (_check_range("--clip", v, -100.0, 100.0) for v in args.clip)
+    if lo >= hi:
+        raise ConfigError(f"expected LO < HI, got {lo:g} {hi:g}", field="--clip")
+    owned = owned_by_marker(MAP_FILE_MARK.encode())
+    out = check_output_file(args.out, "--out", owned, "scc-opt map sionna")  # before the work
+    t0 = time.perf_counter()
+    rm = compute_radio_map(
+        args.scene,
+        bs=bs,
+        altitude=alt,
+        frequency=freq,
+        size=size,
+        cell=cell,
+        samples=samples,
+        max_depth=depth,
+        antenna=args.antenna,
+        diffraction=not args.no_diffraction,
+        seed=args.seed,
+    )
+    elapsed = time.perf_counter() - t0
+    from importlib.metadata import version
+
+    command = shlex.join(["scc-opt", *args.argv])
+    prov = {
+        "generator": "scc-opt map sionna",
+        "command": command,
+        "scene": args.scene,
+        "sionna_rt_version": version("sionna-rt"),
+        "samples_per_tx": samples,
+        "max_depth": depth,
+        "diffraction": not args.no_diffraction,
+        "antenna": args.antenna,
+        "seed": args.seed,
+        "size_m": size,
+    }
+    res = from_sionna(
+        rm, bs=bs, altitude=alt, frequency=freq, echo=args.echo, clip_db=(lo, hi), provenance=prov
+    )
+    desc = args.description or (
+        f"{args.scene}: Sionna RT map, BS at ({bs[0]:g}, {bs[1]:g}, {bs[2]:g}) m, UAV plane at"
+        f" {alt:g} m, {freq / 1e9:g} GHz, {args.echo} echo"
+    )
+    comments = (
+        f"{MAP_FILE_MARK}: {command}",
+        "SNR offset in dB relative to free space at the same 3-D distance (echo factor"
+        f" {2 if args.echo == 'two-way' else 1}), base station at the origin; clipped to"
+        f" [{lo:g}, {hi:g}] dB.",
+    )
+    text = map_toml(res.map, desc, comments=comments, provenance=res.provenance)
+    write_owned_file(
+        out, text.encode("utf-8"), field="--out", owned=owned, writer="scc-opt map sionna"
+    )
+    print(f"scc-opt: wrote {out} ({res.summary()}; ray tracing {elapsed:.1f} s)", file=sys.stderr)
+    return 0
+
+
+def _cmd_map_show(args) -> int:
+    from .core.files import check_output_file, owned_by_marker, write_owned_file
+    from .model.channel import load_channel_map
+    from .output.figures import MAP_PICTURE_MARK, map_picture
+
+    radius = _check_range("--radius", args.radius, 0.0, 1e6)
+    out = Path(args.out) if args.out else Path(args.file).with_suffix(".png")
+    owned = owned_by_marker(MAP_PICTURE_MARK.encode())
+    out = check_output_file(out, "--out", owned, "scc-opt map show")
+    m = load_channel_map(args.file)
+    trajectories = []
+    if args.results is not None:
+        from .output.report import load_saved
+
+        exp, results = load_saved(args.results)
+        seen = set()
+        for r in results:  # the first seed's trajectory of each row, up to 8 rows
+            if "trace" in r and r["row"] not in seen and len(seen) < 8:
+                seen.add(r["row"])
+                trajectories.append((exp.rows[r["row"]].label, r["trace"]["x"]))
+    png = map_picture(m, radius=radius, trajectories=trajectories, title=Path(args.file).name)
+    write_owned_file(out, png, field="--out", owned=owned, writer="scc-opt map show")
+    print(f"scc-opt: wrote {out}", file=sys.stderr)
+    return 0
+
+
 def _print_table(summary: dict) -> None:
     print(
         f"{'planner':<22} {'params':<24} {'control':>11} {'sensing':>11} {'total':>11}"
@@ -282,6 +396,72 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_cmd_report)
     ls = sub.add_parser("list", help="list shipped planners and experiments")
     ls.set_defaults(func=_cmd_list)
+    mp = sub.add_parser("map", help="channel maps: ray-trace one (Sionna RT), draw one")
+    msub = mp.add_subparsers(dest="map_command", required=True)
+    ms = msub.add_parser(
+        "sionna",
+        help="ray-trace a channel map with Sionna RT (the 'rt' extra) and write it as a CKM",
+    )
+    ms.add_argument(
+        "--scene",
+        required=True,
+        help="a Sionna RT scene (munich, etoile, florence, san_francisco,"
+        " simple_street_canyon, ...) or a Mitsuba XML scene file",
+    )
+    ms.add_argument(
+        "--bs",
+        type=float,
+        nargs=3,
+        required=True,
+        metavar=("X", "Y", "Z"),
+        help="base station position in the scene (m); it becomes the map's origin",
+    )
+    ms.add_argument("--altitude", type=float, required=True, help="the UAV plane's height (m)")
+    ms.add_argument("--frequency", type=float, default=3.5e9, help="carrier in Hz (3.5e9)")
+    ms.add_argument("--size", type=float, default=500.0, help="map side in m (500)")
+    ms.add_argument("--cell", type=float, default=10.0, help="cell side in m (10)")
+    ms.add_argument("--samples", type=float, default=4e6, help="rays per transmitter (4e6)")
+    ms.add_argument("--max-depth", type=int, default=4, help="interactions per path (4)")
+    ms.add_argument("--no-diffraction", action="store_true", help="no edge diffraction")
+    ms.add_argument(
+        "--antenna",
+        default="iso",
+        choices=("iso", "dipole", "hw_dipole", "tr38901"),
+        help="base-station pattern (default iso; the UAV side is isotropic)",
+    )
+    ms.add_argument(
+        "--echo",
+        default="two-way",
+        choices=("two-way", "one-way"),
+        help="echo factor: the echo's dB offset is twice the one-way offset (two-way,"
+        " monostatic sensing; default) or equal to it",
+    )
+    ms.add_argument(
+        "--clip",
+        type=float,
+        nargs=2,
+        default=(-60.0, 20.0),
+        metavar=("LO", "HI"),
+        help="limits of the written offset in dB (default -60 20); unreached cells get LO",
+    )
+    ms.add_argument("--seed", type=int, default=42, help="the ray tracer's seed (42)")
+    ms.add_argument("--description", help="the map's description (default: from the options)")
+    ms.add_argument(
+        "--out",
+        required=True,
+        help="the map TOML to write; an existing file is replaced only if this command wrote it",
+    )
+    ms.set_defaults(func=_cmd_map_sionna)
+    mshow = msub.add_parser("show", help="draw a map (PNG) with the circle and trajectories")
+    mshow.add_argument("file", help="a channel map TOML")
+    mshow.add_argument("--results", help="a results folder: draw its flown trajectories")
+    mshow.add_argument("--radius", type=float, default=100.0, help="the circle's radius (100 m)")
+    mshow.add_argument(
+        "--out",
+        help="the PNG (default FILE with .png); an existing file is replaced only if this"
+        " command wrote it",
+    )
+    mshow.set_defaults(func=_cmd_map_show)
     b = sub.add_parser("bench", help="per-step plan latency of planners")
     b.add_argument("--planners", nargs="*", help="planner names or paths (default: all shipped)")
     b.add_argument(
@@ -351,6 +531,7 @@ def _dispatch(argv: list[str] | None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         try:
             args = build_parser().parse_args(argv)
+            args.argv = list(sys.argv[1:] if argv is None else argv)  # for provenance
         except UsageError as exc:
             return _error(str(exc))
         import numpy as np  # lazy (see above): after a usage error, never imported

@@ -33,7 +33,9 @@ A single output file (``scc-opt bench --out FILE``, :func:`check_output_file`,
 file is, or over a JSON file the tool wrote (it carries ``"written_by":
 "scc-opt bench"``); a symlink, a folder, any other file, or a parent that is
 not a folder is refused (exit 2) before any work, and nothing is created then.
-The file is written atomically (a temporary sibling, then a rename).
+The file is written atomically (a temporary sibling, then a rename). The files of
+``scc-opt map`` follow the same rule (:func:`write_owned_file`): a map file carries the
+line ``# written by scc-opt map sionna``, a map picture the PNG text ``scc-opt map show``.
 """
 
 from __future__ import annotations
@@ -63,7 +65,9 @@ __all__ = [
     "inspect_output_dir",
     "install_outputs",
     "rewrite_outputs",
+    "owned_by_marker",
     "write_output_file",
+    "write_owned_file",
 ]
 
 #: The marker file of a results folder.
@@ -450,18 +454,38 @@ def _own_json(path: Path) -> bool:
     return isinstance(doc, dict) and BENCH_MARK.items() <= doc.items()
 
 
-def check_output_file(path: str | os.PathLike, field: str = _FIELD) -> Path:
-    """Where a JSON output file may be written (module doc); raises :class:`ConfigError`
-    (on ``field``) otherwise. Creates nothing."""
+def owned_by_marker(marker: bytes) -> Callable[[Path], bool]:
+    """A test that a file was written by the tool: its first 4 KiB hold ``marker`` (a map
+    file's header line, a PNG's ``Software`` text chunk)."""
+
+    def owned(path: Path) -> bool:
+        try:
+            with open(path, "rb") as fh:
+                return marker in fh.read(4096)
+        except OSError:
+            return False
+
+    return owned
+
+
+def check_output_file(
+    path: str | os.PathLike,
+    field: str = _FIELD,
+    owned: Callable[[Path], bool] = _own_json,
+    writer: str = "scc-opt bench",
+) -> Path:
+    """Where an output file may be written (module doc): nowhere a file is, or over a file
+    ``owned`` says ``writer`` wrote; raises :class:`ConfigError` (on ``field``) otherwise.
+    Creates nothing."""
     path = as_path(field, path)
     if path.is_symlink():
         raise ConfigError(f"{path} is a symlink; the tool never writes through a link", field)
     if path.exists():
         if not path.is_file():
             raise ConfigError(f"{path} exists and is not a regular file", field)
-        if not _own_json(path):
+        if not owned(path):
             raise ConfigError(
-                f"{path} exists and was not written by scc-opt bench; the tool never"
+                f"{path} exists and was not written by {writer}; the tool never"
                 " overwrites a file it did not create (choose another path)",
                 field,
             )
@@ -478,19 +502,25 @@ def check_output_file(path: str | os.PathLike, field: str = _FIELD) -> Path:
     return path
 
 
-def write_output_file(path: str | os.PathLike, doc: dict, field: str = _FIELD) -> Path:
-    """Write ``doc`` (with :data:`BENCH_MARK`) as JSON at ``path``, if
-    :func:`check_output_file` allows it: the missing parents, then a temporary sibling
-    renamed into place; on an error nothing is left behind."""
-    path = check_output_file(path, field)
-    text = json.dumps({**BENCH_MARK, **doc}, indent=2) + "\n"
+def write_owned_file(
+    path: str | os.PathLike,
+    data: bytes,
+    *,
+    field: str = _FIELD,
+    owned: Callable[[Path], bool] = _own_json,
+    writer: str = "scc-opt bench",
+) -> Path:
+    """Write ``data`` at ``path`` if :func:`check_output_file` allows it: the missing
+    parents, then a temporary sibling renamed into place; on an error nothing is left
+    behind."""
+    path = check_output_file(path, field, owned, writer)
     created = []
     tmp = None
     try:
         created = _make_parents(path)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
         os.replace(tmp, path)
         tmp = None
     except OSError as exc:
@@ -500,6 +530,12 @@ def write_output_file(path: str | os.PathLike, doc: dict, field: str = _FIELD) -
         _remove_dirs(created)
         raise ConfigError(f"cannot write {path}: {exc.strerror or exc}", field) from None
     return path
+
+
+def write_output_file(path: str | os.PathLike, doc: dict, field: str = _FIELD) -> Path:
+    """Write ``doc`` (with :data:`BENCH_MARK`) as JSON at ``path`` (:func:`write_owned_file`)."""
+    text = json.dumps({**BENCH_MARK, **doc}, indent=2) + "\n"
+    return write_owned_file(path, text.encode("utf-8"), field=field)
 
 
 def check_output_dir(out_dir: str | Path, force: bool = False) -> Path:

@@ -22,6 +22,7 @@ return NaN: outside the clamps the value is the clamp's and the gradient is zero
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -36,6 +37,7 @@ from ..core.validation import as_numeric_array, as_positive, frozen_array
 __all__ = [
     "ChannelMap",
     "load_channel_map",
+    "map_toml",
     "map_grid",
     "polar_to_xy",
     "CHANNELS",
@@ -195,7 +197,7 @@ def _grid(value, nx: int, ny: int, src: str | None) -> np.ndarray:
     return arr
 
 
-_MAP_KEYS = ("x", "y", "offset_db", "description")
+_MAP_KEYS = ("x", "y", "offset_db", "description", "provenance")
 
 
 def load_channel_map(path: str | Path) -> ChannelMap:
@@ -217,7 +219,46 @@ def load_channel_map(path: str | Path) -> ChannelMap:
     for key in ("x", "y", "offset_db"):
         if key not in data:
             raise ConfigError("missing required key", field=key, source=src)
+    if not isinstance(data.get("provenance", {}), dict):
+        raise ConfigError("expected a table (where the map came from)", "provenance", src)
     return ChannelMap(data["x"], data["y"], data["offset_db"], source=src)
+
+
+def _toml_value(v) -> str:
+    """A TOML literal of a string, number, bool or list of them (JSON's escapes are
+    TOML's)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    return json.dumps(str(v), ensure_ascii=True)
+
+
+def map_toml(
+    channel_map: ChannelMap,
+    description: str,
+    *,
+    comments: tuple[str, ...] = (),
+    provenance: dict | None = None,
+) -> str:
+    """The text of a CKM file (read back by :func:`load_channel_map`): ``# comments``,
+    ``description``, the axes, ``offset_db`` (4 decimals, 0.1 mdB) and a ``[provenance]``
+    table of strings, numbers and lists."""
+    lines = [f"# {c}" for c in comments] + [
+        f"description = {_toml_value(description)}",
+        "x = [" + ", ".join(f"{v:g}" for v in channel_map.x) + "]",
+        "y = [" + ", ".join(f"{v:g}" for v in channel_map.y) + "]",
+        "offset_db = [",
+    ]
+    lines += ["  [" + ", ".join(f"{v:.4f}" for v in row) + "]," for row in channel_map.offset_db]
+    lines.append("]")
+    if provenance:
+        lines.append("")
+        lines.append("[provenance]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items()]
+    return "\n".join(lines) + "\n"
 
 
 def polar_to_xy(states) -> tuple[np.ndarray, np.ndarray]:

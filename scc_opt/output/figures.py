@@ -16,7 +16,7 @@ from ..runner.experiment import Experiment
 from ..runner.runs import SNR_ZONES
 from .fleet_report import fleet_figures
 
-__all__ = ["figures_of"]
+__all__ = ["figures_of", "map_picture", "MAP_PICTURE_MARK"]
 
 
 def figures_of(out: Path, exp: Experiment, summary: dict, results: list[dict]) -> list[str]:
@@ -338,3 +338,46 @@ def _channel_figures(out: Path, exp: Experiment, all_traces, plt) -> list[str]:
     plt.close(fig)
     names.append("k_zones.png")
     return names
+
+
+#: The PNG text chunk ``Software`` of a picture drawn by ``scc-opt map show`` (how the
+#: tool knows it may replace the file).
+MAP_PICTURE_MARK = "scc-opt map show"
+
+
+def map_picture(channel_map, *, radius: float = 100.0, trajectories=(), title: str = "") -> bytes:
+    """A PNG of a CKM (design.md, "Ray-traced channel maps"): the offset in dB over the grid,
+    the base station at the origin, the circle of ``radius`` m (the paper's path) and the
+    ``trajectories``, a sequence of ``(label, x)`` with states ``x`` of shape (T, >= 2)
+    ``[rho, psi, ...]``. Returns the file's bytes (its ``Software`` text is
+    :data:`MAP_PICTURE_MARK`)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = channel_map
+    lim = max(float(np.abs(m.offset_db).max()), 1.0)
+    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    im = ax.pcolormesh(m.x, m.y, m.offset_db, cmap="RdBu", vmin=-lim, vmax=lim, shading="nearest")
+    fig.colorbar(im, ax=ax, label="SNR offset [dB]")
+    phi = np.linspace(0.0, 2.0 * np.pi, 361)
+    ax.plot(radius * np.cos(phi), radius * np.sin(phi), "k--", lw=1.2, label=f"{radius:g} m circle")
+    for label, x in trajectories:
+        x = np.asarray(x, dtype=float)
+        ax.plot(x[:, 0] * np.cos(x[:, 1]), x[:, 0] * np.sin(x[:, 1]), lw=0.9, label=label)
+    ax.plot([0], [0], "k^", ms=9, label="base station")
+    ax.set_aspect("equal")
+    ax.set_xlim(m.x[0], m.x[-1])
+    ax.set_ylim(m.y[0], m.y[-1])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or "channel map", fontsize=8)
+    ax.legend(fontsize=6, loc="upper right")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": MAP_PICTURE_MARK})
+    plt.close(fig)
+    return buf.getvalue()

@@ -342,6 +342,49 @@ def write_outputs(
     return install_outputs(out_dir, write, force=force, info=info)
 
 
+def load_saved(results_dir: str | Path, check: bool = False) -> tuple[Experiment, list[dict]]:
+    """The experiment and the saved runs (in task order) of a results folder written by
+    ``scc-opt run``; with ``check``, also refuse a folder whose files cannot be rewritten.
+
+    Raises
+    ------
+    ConfigError
+        Not a results folder with saved runs, the experiment file is gone or changed, or
+        runs are missing.
+    """
+    out = Path(results_dir)
+    store = RunStore(out / SAVED_RUNS)
+    doc = store.manifest()
+    if not out.is_dir() or doc is None:
+        raise ConfigError(
+            f"not a results folder with saved runs (no {store.manifest_path.name}; folders"
+            " written by an older scc-opt have none: run the experiment again)",
+            source=str(out),
+        )
+    if check:
+        check_rewritable(out)  # before any work: a hand-edited report.md, changed saved runs
+    cwd = Path(doc.get("cwd") or ".")
+    with contextlib.chdir(cwd) if cwd.is_dir() else contextlib.nullcontext():
+        exp = load_experiment(doc["experiment"], seeds=doc.get("seeds"), steps=doc.get("steps"))
+    if experiment_hash(exp) != doc["experiment_hash"]:
+        raise ConfigError(
+            f"{doc['experiment']} changed since the runs were made (hash"
+            f" {experiment_hash(exp)[:12]}, saved {doc['experiment_hash'][:12]}); run it again",
+            source=str(out),
+        )
+    saved = store.load(doc["experiment_hash"])
+    tasks = exp.tasks
+    missing = [t for t in tasks if t not in saved]
+    if missing:
+        raise ConfigError(
+            f"{len(missing)} of {len(tasks)} saved runs are missing or unreadable in"
+            f" {store.runs} (first: row {missing[0][0]}, seed {missing[0][1]})",
+            source=str(out),
+        )
+    results = [saved[t] for t in tasks]
+    return exp, results
+
+
 def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
     """Rewrite ``report.md`` and the figures of a results folder from its saved runs.
 
@@ -367,34 +410,7 @@ def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
         runs are missing.
     """
     out = Path(results_dir)
-    store = RunStore(out / SAVED_RUNS)
-    doc = store.manifest()
-    if not out.is_dir() or doc is None:
-        raise ConfigError(
-            f"not a results folder with saved runs (no {store.manifest_path.name}; folders"
-            " written by an older scc-opt have none: run the experiment again)",
-            source=str(out),
-        )
-    check_rewritable(out)  # before any work: a hand-edited report.md, changed saved runs
-    cwd = Path(doc.get("cwd") or ".")
-    with contextlib.chdir(cwd) if cwd.is_dir() else contextlib.nullcontext():
-        exp = load_experiment(doc["experiment"], seeds=doc.get("seeds"), steps=doc.get("steps"))
-    if experiment_hash(exp) != doc["experiment_hash"]:
-        raise ConfigError(
-            f"{doc['experiment']} changed since the runs were made (hash"
-            f" {experiment_hash(exp)[:12]}, saved {doc['experiment_hash'][:12]}); run it again",
-            source=str(out),
-        )
-    saved = store.load(doc["experiment_hash"])
-    tasks = exp.tasks
-    missing = [t for t in tasks if t not in saved]
-    if missing:
-        raise ConfigError(
-            f"{len(missing)} of {len(tasks)} saved runs are missing or unreadable in"
-            f" {store.runs} (first: row {missing[0][0]}, seed {missing[0][1]})",
-            source=str(out),
-        )
-    results = [saved[t] for t in tasks]
+    exp, results = load_saved(out, check=True)
     summary = summarize(exp, results)
 
     def write(tmp: Path) -> list[str]:
