@@ -172,8 +172,8 @@ def _check_range(opt: str, value: float, lo: float, hi: float) -> float:
 
 def _cmd_map_sionna(args) -> int:
     from .core.files import check_output_file, owned_by_marker, write_owned_file
+    from .model import raytrace
     from .model.channel import map_toml
-    from .model.raytrace import MAP_FILE_MARK, compute_radio_map, from_sionna
 
     bs = [_check_range("--bs", v, -1e6, 1e6) for v in args.bs]
     alt = _check_range("--altitude", args.altitude, -1e4, 1e5)
@@ -192,10 +192,10 @@ def _cmd_map_sionna(args) -> int:
     lo, hi = (_check_range("--clip", v, -100.0, 100.0) for v in args.clip)
     if lo >= hi:
         raise ConfigError(f"expected LO < HI, got {lo:g} {hi:g}", field="--clip")
-    owned = owned_by_marker(MAP_FILE_MARK.encode())
+    owned = owned_by_marker(raytrace.MAP_FILE_MARK.encode())
     out = check_output_file(args.out, "--out", owned, "scc-opt map sionna")  # before the work
     t0 = time.perf_counter()
-    rm = compute_radio_map(
+    rm = raytrace.compute_radio_map(
         args.scene,
         bs=bs,
         altitude=alt,
@@ -209,14 +209,12 @@ def _cmd_map_sionna(args) -> int:
         seed=args.seed,
     )
     elapsed = time.perf_counter() - t0
-    from importlib.metadata import version
-
     command = shlex.join(["scc-opt", *args.argv])
     prov = {
         "generator": "scc-opt map sionna",
         "command": command,
         "scene": args.scene,
-        "sionna_rt_version": version("sionna-rt"),
+        "sionna_rt_version": raytrace.sionna_version(),
         "samples_per_tx": samples,
         "max_depth": depth,
         "diffraction": not args.no_diffraction,
@@ -224,7 +222,7 @@ def _cmd_map_sionna(args) -> int:
         "seed": args.seed,
         "size_m": size,
     }
-    res = from_sionna(
+    res = raytrace.from_sionna(
         rm, bs=bs, altitude=alt, frequency=freq, echo=args.echo, clip_db=(lo, hi), provenance=prov
     )
     desc = args.description or (
@@ -232,7 +230,7 @@ def _cmd_map_sionna(args) -> int:
         f" {alt:g} m, {freq / 1e9:g} GHz, {args.echo} echo"
     )
     comments = (
-        f"{MAP_FILE_MARK}: {command}",
+        f"{raytrace.MAP_FILE_MARK}: {command}",
         "SNR offset in dB relative to free space at the same 3-D distance (echo factor"
         f" {2 if args.echo == 'two-way' else 1}), base station at the origin; clipped to"
         f" [{lo:g}, {hi:g}] dB.",

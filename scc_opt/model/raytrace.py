@@ -49,6 +49,7 @@ __all__ = [
     "ANTENNAS",
     "SPEED_OF_LIGHT",
     "MAP_FILE_MARK",
+    "sionna_version",
 ]
 
 #: Echo factor ``m`` per ``echo`` choice (module doc).
@@ -273,7 +274,7 @@ def from_sionna(
     altitude : float, optional
         The UAV's altitude; if given, the plane's height must equal it (within 1 mm).
     frequency : float, optional
-        Carrier frequency in Hz; default the radio map's scene's ``frequency``.
+        Carrier frequency in Hz; default from the radio map's wavelength (its scene's).
     tx : int
         Which transmitter's map (default 0).
     echo, clip_db, provenance
@@ -294,11 +295,11 @@ def from_sionna(
             f"the radio map's plane is at {cc[..., 2].mean():g} m, not the altitude {altitude:g} m",
             "altitude",
         )
-    if frequency is None:
-        scene = getattr(radio_map, "_scene", None)
-        if scene is None or not hasattr(scene, "frequency"):
+    if frequency is None:  # Sionna keeps the scene's wavelength on the map
+        wl = getattr(radio_map, "_wavelength", None)
+        if wl is None:
             raise ConfigError("not found on the radio map; pass frequency=... (Hz)", "frequency")
-        frequency = float(_numpy(scene.frequency).ravel()[0])
+        frequency = SPEED_OF_LIGHT / float(_numpy(wl).ravel()[0])
     cell = _numpy(radio_map.cell_size).ravel()
     return offset_from_path_gain(
         pg[tx],
@@ -355,6 +356,16 @@ def import_sionna():
             "scc-opt map sionna",
         ) from None
     return rt
+
+
+def sionna_version() -> str:
+    """The installed Sionna RT's version (for a map's provenance)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sionna-rt")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def compute_radio_map(
