@@ -189,6 +189,7 @@ def _cmd_map_sionna(args) -> int:
         )
     samples = int(_check_range("--samples", args.samples, 1e3, 1e10))
     depth = int(_check_range("--max-depth", args.max_depth, 0, 20))
+    seed = int(_check_range("--seed", args.seed, 0, 2**31 - 1))
     lo, hi = (_check_range("--clip", v, -100.0, 100.0) for v in args.clip)
     if lo >= hi:
         raise ConfigError(f"expected LO < HI, got {lo:g} {hi:g}", field="--clip")
@@ -206,7 +207,7 @@ def _cmd_map_sionna(args) -> int:
         max_depth=depth,
         antenna=args.antenna,
         diffraction=not args.no_diffraction,
-        seed=args.seed,
+        seed=seed,
     )
     elapsed = time.perf_counter() - t0
     command = shlex.join(["scc-opt", *args.argv])
@@ -219,7 +220,7 @@ def _cmd_map_sionna(args) -> int:
         "max_depth": depth,
         "diffraction": not args.no_diffraction,
         "antenna": args.antenna,
-        "seed": args.seed,
+        "seed": seed,
         "size_m": size,
     }
     res = raytrace.from_sionna(

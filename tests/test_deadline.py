@@ -306,3 +306,66 @@ def test_fleet_closed_loop_with_an_unreached_deadline_is_unchanged():
     b = simulate_fleet(fl, _fleet_planner(fl, deadline_ms=3.6e6), seed=2, steps=4)
     np.testing.assert_array_equal(a.k, b.k)
     assert a.total_cost == b.total_cost
+
+
+# -- the reserve -------------------------------------------------------------------------------
+
+
+def test_the_reserve_is_the_longest_recent_tail(manual):
+    b = clock.DeadlineBudget(20.0)
+    assert b.start() == pytest.approx(0.020)  # no reserve yet
+    manual.t = 0.026  # 6 ms past the search deadline
+    b.finish()
+    assert b.reserve_ms == pytest.approx(1.25 * 6.0)
+    manual.t = 1.0
+    assert b.start() == pytest.approx(1.0 + 1e-3 * (20.0 - 7.5))
+    manual.t = 1.0125 + 0.004  # a 4 ms tail: the 6 ms one is still the longest
+    b.finish()
+    assert b.reserve_ms == pytest.approx(7.5)
+    for i in range(clock.DeadlineBudget.WINDOW):  # 20 plans with 2 ms tails push it out
+        manual.t = 2.0 + i
+        stop = b.start()
+        manual.t = stop + 0.002
+        b.finish()
+    assert b.reserve_ms == pytest.approx(2.5)
+    manual.t = 100.0
+    stop = b.start()
+    manual.t = stop + 1.0  # a 1 s tail: the searches keep a quarter of the deadline
+    b.finish()
+    assert b.reserve_ms == pytest.approx(15.0)
+    manual.t = 200.0
+    assert b.start() == pytest.approx(200.0 + 0.005)
+    manual.t = 200.001  # finished before its search deadline: no tail, the reserve stays
+    b.finish()
+    assert b.reserve_ms == pytest.approx(15.0)
+    b.reset()
+    assert b.reserve_ms == 0.0
+    none = clock.DeadlineBudget(None)
+    assert none.start() is None
+    none.finish()
+    assert none.reserve_ms == 0.0
+
+
+def test_a_planner_hands_down_its_deadline_less_the_reserve(manual, monkeypatch):
+    sc = so.Scenario.paper()
+    p = so.load_planner("coupled-n10-exact", sc, deadline_ms=20)
+    seen = []
+    decide = p.rule.decide
+
+    def spy(W, mean=None, deadline=None):
+        seen.append(deadline)
+        out = decide(W, mean, deadline=None)  # the search runs to the end
+        manual.t += 0.030  # ... and takes 30 ms: 10 ms past the deadline
+        return out
+
+    monkeypatch.setattr(p.rule, "decide", spy)
+    p.plan(_belief(sc), 0)
+    assert seen[0] == pytest.approx(0.020)
+    assert p.budget.reserve_ms == pytest.approx(12.5)
+    manual.t = 5.0
+    p.plan(_belief(sc), 1)
+    assert seen[1] == pytest.approx(5.0 + 0.0075)
+    p.reset()
+    manual.t = 9.0
+    p.plan(_belief(sc), 0)
+    assert seen[2] == pytest.approx(9.0 + 0.020)  # a new run starts without a reserve

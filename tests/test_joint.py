@@ -271,3 +271,23 @@ def test_constraints_hold_through_the_iterations():
         assert np.all(np.diff(plan.info["scp_objective"]) <= 0)
         u_prev = U[0]
         b = Belief(sc.dynamics.A @ b.mean + sc.dynamics.B @ U[0], b.cov)
+
+
+@pytest.mark.parametrize("c", [0.05, 0.2])
+def test_azimuth_corridor_holds_where_the_ambiguity_would_leave_it(c):
+    """On ckm-zones at the blockage's edge the linearised ambiguity moves the planned azimuth
+    by radians; with psi_corridor the joint plan keeps |psi(mu_tau) - psi_des(tau)| <= c at
+    every tau (measured from the unshifted x_des), its objective still monotone."""
+    sc = load_scenario("ckm-zones")
+    step = 150
+    b = Belief(sc.desired(step), np.eye(4) * 1e-3)
+    free = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=8)).plan(b, step)
+    planner = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=8, psi_corridor=c))
+    xd = planner.control.desired.window(step)
+    assert np.abs(free.info["planned_mean"][:, 1] - xd[:, 1]).max() > 1.25 * c
+    plan = planner.plan(b, step)
+    assert plan.status == "optimal"
+    gap = np.abs(plan.info["planned_mean"][:, 1] - xd[:, 1])
+    assert gap.max() <= c + 1e-8
+    assert np.all(np.diff(plan.info["scp_objective"]) <= 0)
+    assert np.all(np.isfinite(plan.u_sequence)) and 1 <= plan.k_next <= 64

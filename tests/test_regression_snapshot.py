@@ -36,7 +36,8 @@ def _generator():
 
 @pytest.fixture(scope="module")
 def current():
-    return _generator().snapshot()
+    # only the experiments the files pin (the others would run for nothing)
+    return _generator().snapshot(set(SNAP["experiments"]) | set(PRE_CHANNEL["experiments"]))
 
 
 def _assert_same_runs(got, want, rtol):

@@ -101,11 +101,51 @@ def test_varying_channel_solves_the_linearised_program(n):
     np.testing.assert_allclose(p.objective, ref, rtol=1e-10)
 
 
-def test_corridor_refused_with_a_varying_channel():
+@pytest.mark.parametrize("backend", ["clarabel", "cvxpy"])
+def test_corridor_with_a_varying_channel_needs_daqp(backend):
     sc = load_scenario("paper", channel="path-loss")
-    with pytest.raises(ConfigError, match="rho_corridor"):
-        EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", rho_corridor=5.0))
+    with pytest.raises(ConfigError, match="field 'backend'.*backend = 'daqp'"):
+        EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", rho_corridor=5.0, backend=backend))
+    EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", rho_corridor=5.0))  # daqp
     EFEPlanner(load_scenario("paper"), EFEOptions(objective="risk-ambiguity", rho_corridor=5.0))
+
+
+@pytest.mark.parametrize("name,col,c", [("psi_corridor", 1, 0.05), ("rho_corridor", 0, 0.03)])
+def test_corridor_is_measured_from_the_unshifted_desired_states(name, col, c):
+    """The ambiguity shifts the cost's target; the corridor stays around x_des. Checked
+    against cvxpy on the same cost with the corridor written from x_des (plain numpy
+    prediction), where the corridor is active."""
+    import cvxpy as cp
+
+    sc = load_scenario("ckm-zones")
+    free = EFEPlanner(sc, EFEOptions(objective="risk-ambiguity"))
+    p = EFEPlanner(sc, EFEOptions(objective="risk-ambiguity", **{name: c}))
+    step = 150  # azimuth 1.5 rad: at the blockage's edge, where the map's gradient is steep
+    b = Belief(sc.desired(step), np.eye(4) * 1e-3)
+    xd = p.control.desired.window(step)
+    pf = free.plan(b, step)
+    mu_free = pf.info["planned_mean"]
+    assert np.abs(mu_free[:, col] - xd[:, col]).max() > 1.5 * c  # the shift leaves the corridor
+    plan = p.plan(b, step)
+    assert plan.status == "optimal"
+    mu = plan.info["planned_mean"]
+    gap = np.abs(mu[:, col] - xd[:, col])
+    assert gap.max() <= c + 1e-8 and gap.max() >= c - 1e-6  # held, and active
+    # the reference: min sum 1/2 |mu - xs|_Q^2 + 1/2 u'R u, |mu - x_des|_col <= c
+    xs = p.control.shifted_desired(b.mean, b.cov, xd)
+    d, g = sc.dynamics, sc.goal
+    A, B = np.array(d.A), np.array(d.B)
+    N = xd.shape[0]
+    U = cp.Variable((N, 2))
+    x, cost, cons = b.mean, 0, []
+    for t in range(N):
+        x = A @ x + B @ U[t]
+        cost += 0.5 * cp.quad_form(x - xs[t], g.Q_goal) + 0.5 * cp.quad_form(U[t], g.R_goal)
+        cons.append(cp.abs(x[col] - xd[t, col]) <= c)
+    cp.Problem(cp.Minimize(cost), cons).solve(
+        solver=cp.CLARABEL, tol_gap_rel=1e-12, tol_feas=1e-12, tol_gap_abs=1e-12
+    )
+    np.testing.assert_allclose(plan.u_sequence, U.value, rtol=0, atol=1e-5)
 
 
 def test_risk_ambiguity_with_constraints_holds_them():

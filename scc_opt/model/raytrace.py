@@ -415,14 +415,21 @@ def compute_radio_map(
     bx, by, bz = (float(v) for v in bs)
     sc.add(rt.Transmitter("bs", position=mi.Point3f(bx, by, bz)))
     solver = rt.RadioMapSolver()
-    return solver(
-        sc,
-        center=mi.Point3f(bx, by, float(altitude)),
-        orientation=mi.Point3f(0.0, 0.0, 0.0),
-        size=mi.Point2f(float(size), float(size)),
-        cell_size=mi.Point2f(float(cell), float(cell)),
-        samples_per_tx=int(samples),
-        max_depth=int(max_depth),
-        diffraction=bool(diffraction),
-        seed=int(seed),
-    )
+    try:
+        return solver(
+            sc,
+            center=mi.Point3f(bx, by, float(altitude)),
+            orientation=mi.Point3f(0.0, 0.0, 0.0),
+            size=mi.Point2f(float(size), float(size)),
+            cell_size=mi.Point2f(float(cell), float(cell)),
+            samples_per_tx=int(samples),
+            max_depth=int(max_depth),
+            diffraction=bool(diffraction),
+            seed=int(seed),
+        )
+    except (RuntimeError, ValueError, TypeError, MemoryError) as exc:  # one line, no traceback
+        raise ConfigError(
+            f"ray tracing failed ({type(exc).__name__}: {exc}); fewer --samples or a smaller"
+            " --size may help",
+            "scc-opt map sionna",
+        ) from None

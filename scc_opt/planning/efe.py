@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core import clock
 from ..core.errors import ConfigError
 from ..inference import Belief
 from .base import Plan, PlannerOptions
@@ -87,7 +86,7 @@ class EFEPlanner(QPPlanner):
 
     def plan(self, belief: Belief, step: int) -> Plan:
         step = self.check_inputs(belief, step)
-        deadline = clock.after(self.options.deadline_ms)
+        deadline = self.budget.start()  # deadline_ms less the reserve for what follows
         with np.errstate(all="ignore"):  # overflow shows as a (fallback) status, not a warning
             res = self.control.solve(belief, step, silence=False)
             dec = self.rule.decide(belief.cov, res.mean, deadline=deadline)
@@ -114,4 +113,6 @@ class EFEPlanner(QPPlanner):
             nodes=dec.nodes,
             info=info,
         )
-        return self.checked(plan, step)
+        out = self.checked(plan, step)
+        self.budget.finish()
+        return out

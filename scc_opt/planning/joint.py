@@ -323,7 +323,7 @@ class JointPlanner(QPPlanner):
         step = self.check_inputs(belief, step)
         o = self.options
         t0 = time.perf_counter()
-        deadline = clock.after(o.deadline_ms)
+        deadline = self.budget.start()  # deadline_ms less the reserve for what follows
         m, W = belief.mean, belief.cov
         u_prev = self.control.u_prev.copy()
         res = self.control.solve(belief, step)
@@ -387,4 +387,6 @@ class JointPlanner(QPPlanner):
             nodes=dec.nodes,
             info=info,
         )
-        return self.checked(plan, step)
+        out = self.checked(plan, step)
+        self.budget.finish()
+        return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core import clock
 from .base import Planner
 
 __all__ = ["QPPlanner"]
@@ -18,6 +19,14 @@ class QPPlanner(Planner):
 
     control = None
     k_max: int = 0
+    _budget = None
+
+    @property
+    def budget(self) -> clock.DeadlineBudget:
+        """The plan deadline and its learned reserve (:class:`~.clock.DeadlineBudget`)."""
+        if self._budget is None:
+            self._budget = clock.DeadlineBudget(getattr(self.options, "deadline_ms", None))
+        return self._budget
 
     @property
     def qp(self):
@@ -43,3 +52,4 @@ class QPPlanner(Planner):
     def reset(self, rng=None):
         super().reset(rng)
         self.control.reset()
+        self.budget.reset()

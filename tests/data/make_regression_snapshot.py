@@ -20,9 +20,12 @@ SEEDS, STEPS = 2, 30
 METRICS = ("control_cost", "sensing_cost", "total_cost", "mean_subcarriers")
 
 
-def snapshot() -> dict:
+def snapshot(names=None) -> dict:
+    """The numbers of the shipped experiments ``names`` (default: every one)."""
     out = {"seeds": SEEDS, "steps": STEPS, "experiments": {}}
     for path in sorted(EXPERIMENTS.glob("*.toml")):
+        if names is not None and path.stem not in names:
+            continue
         exp = load_experiment(path, seeds=SEEDS, steps=STEPS)
         results = run_experiment(exp)
         runs = []

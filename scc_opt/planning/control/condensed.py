@@ -173,8 +173,10 @@ class CondensedQP:
         self._Bmu = Bmu if Bmu.any() else None
         self._Bxd = Bxd if Bxd.any() else None
 
-    def fill(self, m, W, xd, u_prev) -> CondensedData:
+    def fill(self, m, W, xd, u_prev, xd_rows=None) -> CondensedData:
         """The step's data from the belief ``N(m, W)``, ``x_des(t+1..t+N)`` (N, 4), ``u_prev``.
+        ``xd_rows`` (N, 4), default ``xd``: the desired states the ``dx`` rows (corridors)
+        are measured from, when the cost's ``xd`` is shifted (design.md, "Risk + ambiguity").
 
         The small factorisations call LAPACK directly (``potrf``, ``posv``: a tenth of the
         per-call cost of :mod:`numpy.linalg` at 4x4); where LAPACK reports a failure the
@@ -215,7 +217,7 @@ class CondensedQP:
             if self._Bmu is not None:  # state rows: the planned mean's free part Phi_tau m
                 b -= self._Bmu @ Pm
             if self._Bxd is not None:  # dx rows: x_des moved to the right-hand side
-                b += self._Bxd @ xd.ravel()
+                b += self._Bxd @ (xd if xd_rows is None else xd_rows).ravel()
         return CondensedData(H, f, const, self.A, b, Pm)
 
     def free_solution(self, m, W, xd) -> FreeSolution:

@@ -89,17 +89,18 @@ class ControlLoop:
             self.exact.reset()
         self.u_prev = np.zeros(NU)
 
-    def _certify(self, sol, m, W, xd):
+    def _certify(self, sol, m, W, xd, xd_rows=None):
         """``(U, status, note, data)`` after the KKT certificate of an ``optimal`` point
-        (``data`` the condensed QP it was checked on)."""
+        (``data`` the condensed QP it was checked on; ``xd_rows`` as :meth:`_solve`)."""
+        rows = {} if xd_rows is None else {"xd_rows": xd_rows}
         Hu = None
         if self.exact is self.backend:
             data = self.backend.last_data
             Hu = self.backend.last_Hu  # H @ sol.u, computed once by the backend
             if data is None:  # the unconstrained step whose own residual failed (_solve)
-                data = self.exact.cq.fill(m, W, xd, self.u_prev)
+                data = self.exact.cq.fill(m, W, xd, self.u_prev, xd_rows)
         else:
-            data = self.exact.cq.fill(m, W, xd, self.u_prev)
+            data = self.exact.cq.fill(m, W, xd, self.u_prev, xd_rows)
         U = sol.u
         if data.b.size and self.exact is not self.backend:
             # an interior-point point sits up to its tolerance off the active set, which
@@ -111,7 +112,7 @@ class ControlLoop:
                     return pol[0].reshape(U.shape), "optimal", "polished", data
             # no active set found near the point: a small KKT residual does not rule out an
             # error of sqrt(mu) along flat directions, so solve it exactly instead
-            alt = self.exact.solve(m, W, xd, self.u_prev)
+            alt = self.exact.solve(m, W, xd, self.u_prev, **rows)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
                 return alt.u, "optimal", "resolved:daqp", data
         if kkt_certified(data, U, sol.duals, Hu, KKT_TOL):
@@ -120,7 +121,7 @@ class ControlLoop:
         if pol is not None and kkt_residual(data, pol[0], pol[1]) <= KKT_TOL:
             return pol[0].reshape(U.shape), "optimal", "polished", data
         if self.exact is not self.backend:
-            alt = self.exact.solve(m, W, xd, self.u_prev)
+            alt = self.exact.solve(m, W, xd, self.u_prev, **rows)
             if alt.status == "optimal" and kkt_residual(data, alt.u, alt.duals) <= KKT_TOL:
                 return alt.u, "optimal", "resolved:daqp", data
         return U, "fallback:kkt", None, data
@@ -135,9 +136,13 @@ class ControlLoop:
         with np.errstate(all="ignore"):
             return self._solve(belief.mean, belief.cov, xd)
 
-    def _solve(self, m, W, xd) -> ControlResult:
+    def _solve(self, m, W, xd, xd_rows=None) -> ControlResult:
+        """One solve on the cost's desired states ``xd`` (N, 4); ``xd_rows`` (N, 4), if
+        given, the desired states the ``dx`` rows are measured from (the DAQP backend only:
+        the risk-ambiguity loop shifts ``xd`` but not its corridors)."""
+        rows = {} if xd_rows is None else {"xd_rows": xd_rows}
         try:
-            sol = self.backend.solve(m, W, xd, self.u_prev)
+            sol = self.backend.solve(m, W, xd, self.u_prev, **rows)
         except (ValueError, np.linalg.LinAlgError, ArithmeticError) as exc:
             N = self.problem.N
             nan = np.full((N, NU), np.nan)
@@ -151,7 +156,7 @@ class ControlLoop:
         # a finite sum means every entry is finite; only otherwise test them one by one
         finite = math.isfinite(U.sum()) or bool(np.isfinite(U).all())
         if status == "optimal" and finite:
-            U, status, note, data = self._certify(sol, m, W, xd)
+            U, status, note, data = self._certify(sol, m, W, xd, xd_rows)
         elif status == "optimal_inaccurate" and finite:
             if sol.violation <= INACCURATE_MAX_VIOLATION:
                 status = "inaccurate"  # reduced tolerances met and feasible: apply it

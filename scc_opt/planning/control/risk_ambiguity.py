@@ -89,22 +89,26 @@ class RiskAmbiguityLoop(ControlLoop):
     Raises
     ------
     ConfigError
-        ``rho_corridor`` or ``psi_corridor`` with a varying channel: the corridor is
-        measured from the desired states, which the linearisation shifts.
+        ``rho_corridor`` or ``psi_corridor`` with a varying channel and a backend other
+        than DAQP: the corridor is measured from the unshifted desired states, which only
+        the condensed (DAQP) data carry apart from the cost's.
     """
 
     def __init__(self, scenario, copts, backend=None):
         super().__init__(scenario, copts, backend)
         self.scenario = scenario
         self.sensing = scenario.sensing
-        for name in ("rho_corridor", "psi_corridor"):
-            if self.sensing.varying and getattr(copts, name) is not None:
-                raise ConfigError(
-                    "not available with objective = 'risk-ambiguity' and a varying channel"
-                    " (the linearised ambiguity shifts the desired states the corridor is"
-                    " measured from)",
-                    field=name,
-                )
+        self._corridor = any(
+            getattr(copts, name) is not None for name in ("rho_corridor", "psi_corridor")
+        )
+        if self.sensing.varying and self._corridor and self.exact is not self.backend:
+            raise ConfigError(
+                f"backend = {copts.backend!r} with objective = 'risk-ambiguity', a corridor and"
+                " a varying channel; use backend = 'daqp' (the corridor is measured from the"
+                " desired states the linearised ambiguity shifts, and only the condensed"
+                " data keep the two apart)",
+                field="backend",
+            )
         self.k_ref = scenario.k_star()
         d = self.problem
         self._Qs = np.stack(d.Qs)  # (N, 4, 4)
@@ -159,6 +163,8 @@ class RiskAmbiguityLoop(ControlLoop):
             xs = self.shifted_desired(m, W, xd)
         except (ValueError, np.linalg.LinAlgError, ArithmeticError):
             xs = xd
-        res = self._solve(m, W, xs)
+        # the corridors stay measured from x_des, not from the shifted states
+        rows = xd if (self._corridor and xs is not xd) else None
+        res = self._solve(m, W, xs, rows)
         obj = self.objective_at(m, W, xd, res.U) if np.all(np.isfinite(res.U)) else float("nan")
         return dataclasses.replace(res, objective=obj)

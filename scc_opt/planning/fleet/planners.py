@@ -271,10 +271,13 @@ class FleetCoupled(FleetPlanner):
         )
         self._varying = [sc.sensing.varying for sc in fleet.uavs]
         self._deadline = None
+        self._budget = clock.DeadlineBudget(o.deadline_ms)
 
     def plan(self, beliefs, step: int) -> FleetPlan:
-        self._deadline = clock.after(self.options.deadline_ms)
-        return super().plan(beliefs, step)
+        self._deadline = self._budget.start()  # deadline_ms less the reserve for what follows
+        out = super().plan(beliefs, step)
+        self._budget.finish()
+        return out
 
     def _fallback(self, step):
         """The allocation when the deadline passed before the search: the last schedule
@@ -292,6 +295,7 @@ class FleetCoupled(FleetPlanner):
     def reset(self, rngs=None):
         super().reset(rngs)
         self.program.reset()
+        self._budget.reset()
 
     def _info_coeffs(self, plans):
         if not any(self._varying):

@@ -101,11 +101,13 @@ class DaqpBackend:
         data = self.cq.fill(m, W, xd, u_prev)
         return np.linalg.solve(data.H, -data.f).reshape(self.problem.N, NU)
 
-    def solve(self, m, W, xd, u_prev) -> QPSolution:
+    def solve(self, m, W, xd, u_prev, xd_rows=None) -> QPSolution:
+        """``xd_rows``: the desired states of the ``dx`` rows, if not ``xd``
+        (:meth:`CondensedQP.fill`)."""
         if self._free:
             return self._solve_free(m, W, xd)
         t0 = time.perf_counter()
-        data = self.cq.fill(m, W, xd, u_prev)
+        data = self.cq.fill(m, W, xd, u_prev, xd_rows)
         t_fill = time.perf_counter() - t0
         self.last_data = data  # reused by the KKT certificate of the control loop
         self.last_residual = None
