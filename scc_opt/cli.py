@@ -193,7 +193,7 @@ def _cmd_map_sionna(args) -> int:
     lo, hi = (_check_range("--clip", v, -100.0, 100.0) for v in args.clip)
     if lo >= hi:
         raise ConfigError(f"expected LO < HI, got {lo:g} {hi:g}", field="--clip")
-    owned = owned_by_marker(raytrace.MAP_FILE_MARK.encode())
+    owned = owned_by_marker(f"# {raytrace.MAP_FILE_MARK}".encode(), at_start=True)
     out = check_output_file(args.out, "--out", owned, "scc-opt map sionna")  # before the work
     t0 = time.perf_counter()
     rm = raytrace.compute_radio_map(
@@ -251,7 +251,7 @@ def _cmd_map_show(args) -> int:
 
     radius = _check_range("--radius", args.radius, 0.0, 1e6)
     out = Path(args.out) if args.out else Path(args.file).with_suffix(".png")
-    owned = owned_by_marker(MAP_PICTURE_MARK.encode())
+    owned = owned_by_marker(b"Software\x00" + MAP_PICTURE_MARK.encode())  # the PNG text
     out = check_output_file(out, "--out", owned, "scc-opt map show")
     m = load_channel_map(args.file)
     trajectories = []

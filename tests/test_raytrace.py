@@ -235,6 +235,10 @@ def test_map_sionna_never_overwrites_a_users_file(tmp_path, monkeypatch, capsys)
     err = capsys.readouterr().err
     assert "was not written by scc-opt map sionna" in err and err.count("\n") == 1
     assert out.read_text() == "my notes\n" and calls == []  # refused before any ray tracing
+    quoting = "my notes on\n# written by scc-opt map sionna: ...\n"  # the mark, not on line 1
+    out.write_text(quoting)
+    assert cli.main([*SIONNA_ARGS, "--out", str(out)]) == 2
+    assert out.read_text() == quoting and calls == []
 
 
 @pytest.mark.parametrize(
@@ -323,3 +327,11 @@ def test_shipped_city_maps_cross_shadow_and_line_of_sight(name):
     prov = tomllib.loads((ROOT / "experiments" / "maps" / f"{name}.toml").read_text())
     assert prov["provenance"]["generator"] == "scc-opt map sionna"
     assert prov["provenance"]["samples_per_tx"] == 4_000_000
+
+
+def test_map_sionna_names_a_bad_scene_before_importing_the_tracer(tmp_path, capsys):
+    out = tmp_path / "m.toml"
+    args = ["map", "sionna", "--scene", "atlantis", "--bs", "0", "0", "25", "--altitude", "30"]
+    assert cli.main([*args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "field '--scene'" in err and "munich" in err and not out.exists()

@@ -454,16 +454,18 @@ def _own_json(path: Path) -> bool:
     return isinstance(doc, dict) and BENCH_MARK.items() <= doc.items()
 
 
-def owned_by_marker(marker: bytes) -> Callable[[Path], bool]:
-    """A test that a file was written by the tool: its first 4 KiB hold ``marker`` (a map
-    file's header line, a PNG's ``Software`` text chunk)."""
+def owned_by_marker(marker: bytes, *, at_start: bool = False) -> Callable[[Path], bool]:
+    """A test that a file was written by the tool: it starts with ``marker`` (``at_start``:
+    a map file's first line) or its first 4 KiB hold it (a PNG's ``Software`` text
+    chunk)."""
 
     def owned(path: Path) -> bool:
         try:
             with open(path, "rb") as fh:
-                return marker in fh.read(4096)
+                head = fh.read(4096)
         except OSError:
             return False
+        return head.startswith(marker) if at_start else marker in head
 
     return owned
 

@@ -390,6 +390,11 @@ def compute_radio_map(
     """
     if antenna not in ANTENNAS:
         raise ConfigError(f"expected one of {', '.join(ANTENNAS)}, got {antenna!r}", "--antenna")
+    if scene not in SCENES and not os.path.isfile(scene):  # before the (slow) import
+        raise ConfigError(
+            f"expected a scene name ({', '.join(SCENES)}) or a Mitsuba XML file, got {scene!r}",
+            "--scene",
+        )
     rt = import_sionna()
     import mitsuba as mi
 
@@ -397,13 +402,8 @@ def compute_radio_map(
         path = None
     elif scene in SCENES:
         path = getattr(rt.scene, scene)
-    elif os.path.isfile(scene):
-        path = scene
     else:
-        raise ConfigError(
-            f"expected a scene name ({', '.join(SCENES)}) or a Mitsuba XML file, got {scene!r}",
-            "--scene",
-        )
+        path = scene
     try:
         sc = rt.load_scene() if path is None else rt.load_scene(path, merge_shapes=True)
     except Exception as exc:  # noqa: BLE001 - a scene file that does not load: one line
