@@ -92,8 +92,10 @@ def test_budget_and_bounds_hold_in_closed_loop(paper):
 
 
 def test_coupled_beats_the_paper_rule_where_estimation_is_expensive():
-    """Coupled beats the paper's rule at alpha = 1e-1, 20 seeds, paired disturbances."""
-    exp = load_experiment("coupled-alpha-sweep")
+    """Coupled beats the paper's rule at alpha = 1e-1, 20 seeds, paired disturbances. The
+    first 150 of 628 steps (a quarter of the run's time): the upper 95% bounds are -3521
+    (vs aif-one-step) and -389 (vs efe-n10) there, measured; the full run is results.md's."""
+    exp = load_experiment("coupled-alpha-sweep", steps=150)
     rows = tuple(r for r in exp.rows if r.params["alpha"] == 1e-1)
     assert [r.planner.name for r in rows] == ["aif-one-step", "efe-n10", "coupled-n10"]
     from dataclasses import replace

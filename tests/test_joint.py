@@ -1,6 +1,7 @@
 """The ``joint`` planner: trajectory and schedule planned together by SCP (design.md, "Joint
 planning (SCP)")."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -291,3 +292,124 @@ def test_azimuth_corridor_holds_where_the_ambiguity_would_leave_it(c):
     assert gap.max() <= c + 1e-8
     assert np.all(np.diff(plan.info["scp_objective"]) <= 0)
     assert np.all(np.isfinite(plan.u_sequence)) and 1 <= plan.k_next <= 64
+
+
+# -- second-order control blocks (design.md, "Joint planning (SCP)") ---------------------------
+
+
+def _curvature_point():
+    sc = load_scenario("ckm-zones")
+    step = 150  # the blockage's edge: the channel's curvature is large
+    planner = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=0))
+    b = Belief(sc.desired(step) + np.array([0.4, 0.01, 0.1, 0.0]), np.eye(4) * 0.05)
+    plan = planner.plan(b, step)
+    xd = planner.control.desired.window(step)
+    return sc, planner, b, xd, plan.u_sequence, np.asarray(plan.k_sequence)
+
+
+def test_gauss_newton_curvature_against_differences():
+    """M_GN = B' H_s B, with H_s and B = diag(s/a) da/dU by central differences (the
+    objective's gradient in s, the channel along the planned means), not the planner's."""
+    sc, p, b, xd, U, k = _curvature_point()
+    m, W = b.mean, b.cov
+    s = k.astype(float) ** 2
+    mu, a = p._channel(m, U)
+    model = p.program.objective_model.with_channel(a).with_epistemic(None)
+    n, h = s.size, 1e-4
+    Hs = np.zeros((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h * s[j]
+        gp = model.fg(W, (s + e)[None, :])[1][0]
+        gm = model.fg(W, (s - e)[None, :])[1][0]
+        Hs[:, j] = (gp - gm) / (2 * e[j])
+    Hs = 0.5 * (Hs + Hs.T)
+    u0, hu = U.ravel(), 1e-5
+    Ja = np.zeros((n, u0.size))
+    for j in range(u0.size):
+        e = np.zeros(u0.size)
+        e[j] = hu
+        ap = p._channel(m, (u0 + e).reshape(U.shape))[1]
+        am = p._channel(m, (u0 - e).reshape(U.shape))[1]
+        Ja[:, j] = (ap - am) / (2 * hu)
+    B = (s / a)[:, None] * Ja
+    want = B.T @ Hs @ B
+    got = p.curvature(m, W, U, k)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
+    assert np.linalg.eigvalsh(got).min() >= -1e-9 * np.abs(want).max()  # PSD
+
+
+def test_newton_model_is_the_hessian_of_the_exact_objective():
+    """2 H_ce + second_order(U) equals the Hessian of the plain-numpy joint objective in U
+    (k fixed) by second differences; the newton model is its PSD projection."""
+    sc, p, b, xd, U, k = _curvature_point()
+    m, W = b.mean, b.cov
+    gam = _gammas(sc, len(k))
+    u0, n, h = U.ravel(), U.size, 1e-3
+    E = h * np.eye(n)
+    Z = np.array(
+        [[u0 + E[i] + E[j], u0 + E[i] - E[j], u0 - E[i] + E[j], u0 - E[i] - E[j]]
+         for i in range(n) for j in range(n)]
+    ).reshape(-1, n)  # fmt: skip
+    F = joint_cost(sc, m, W, xd, Z, k, gam).reshape(n, n, 4)
+    H_fd = (F[..., 0] - F[..., 1] - F[..., 2] + F[..., 3]) / (4 * h * h)
+    H_fd = 0.5 * (H_fd + H_fd.T)
+    data = p.cq.fill(m, W, xd, np.zeros(2))
+    H2 = 2.0 * data.H
+    full = H2 + p.second_order(m, W, U, k)
+    scale = np.abs(H_fd).max()
+    np.testing.assert_allclose(full, H_fd, rtol=0, atol=2e-4 * scale)
+    Mc = p.newton_curvature(m, W, U, k, H2)
+    w = np.linalg.eigvalsh(H2 + Mc)
+    assert w.min() > 0  # the QP stays convex
+    w_full, V = np.linalg.eigh(full)
+    np.testing.assert_allclose(H2 + Mc, (V * np.maximum(w_full, 1e-10 * w_full[-1])) @ V.T,
+                               rtol=0, atol=1e-9 * scale)  # fmt: skip
+
+
+@pytest.mark.parametrize("model", ["gauss-newton", "newton"])
+@pytest.mark.parametrize("warm", [False, True])
+def test_second_order_scp_is_monotone_and_at_least_as_good(model, warm):
+    """On ckm-zones near the blockage, 40 iterations: the objective never increases, and the
+    second-order SCP ends at least as low as the linear one (capped at 8, as shipped)."""
+    sc = load_scenario("ckm-zones")
+    lin = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=8))
+    p = JointPlanner(
+        sc, JointOptions(horizon=10, scp_max_iter=40, scp_model=model, scp_warm_start=warm)
+    )
+    b = Belief(sc.desired(0), np.eye(4) * 1e-2)
+    for step in (148, 149, 150):  # consecutive plans: the warm start has a previous plan
+        b = Belief(sc.desired(step) + np.array([0.3, 0.01, 0.0, 0.0]), np.eye(4) * 1e-2)
+        ref, plan = lin.plan(b, step), p.plan(b, step)
+        hist = np.array(plan.info["scp_objective"])
+        assert np.all(np.diff(hist) <= 0)
+        assert plan.objective <= ref.objective + 1e-9 * abs(ref.objective)
+        assert np.all(np.isfinite(plan.u_sequence)) and plan.status == "optimal"
+        assert 1 <= plan.k_sequence.min() and plan.k_sequence.max() <= 64
+    if warm:
+        assert plan.info["scp_start"] in ("shifted", "coupled")
+    if model == "newton":
+        assert plan.info["scp_status"] == "converged"
+
+
+def test_warm_start_forgets_the_previous_plan_on_reset():
+    sc = load_scenario("ckm-zones")
+    opts = JointOptions(horizon=10, scp_max_iter=20, scp_model="newton")
+    fresh = JointPlanner(sc, dataclasses.replace(opts, scp_warm_start=True))
+    warm = JointPlanner(sc, dataclasses.replace(opts, scp_warm_start=True))
+    b = Belief(sc.desired(150), np.eye(4) * 1e-2)
+    warm.plan(Belief(sc.desired(149), np.eye(4) * 1e-2), 149)
+    warm.reset()
+    a, c = warm.plan(b, 150), fresh.plan(b, 150)
+    assert a.info["scp_start"] == "coupled"  # nothing to shift after a reset
+    np.testing.assert_array_equal(a.u_sequence, c.u_sequence)  # the same arithmetic
+    assert a.objective == c.objective
+
+
+@pytest.mark.parametrize(
+    "kw,field", [({"scp_model": "quasi"}, "scp_model"), ({"scp_warm_start": 1}, "scp_warm_start")]
+)
+def test_second_order_option_validation(kw, field):
+    with pytest.raises(ConfigError) as exc:
+        JointOptions(**kw)
+    assert exc.value.field == field

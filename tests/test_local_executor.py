@@ -197,8 +197,10 @@ def test_sigint_to_the_process_group_while_workers_start_prints_no_traceback():
 
 
 def test_ctrl_c_to_the_process_group_stops_a_cli_run_with_workers(tmp_path):
-    exp = tmp_path / "exp.toml"  # long enough not to finish before the signal
-    exp.write_text('planners = ["aif-one-step"]\nseeds = 200\nsteps = 400\n')
+    # about a minute of work on 2 cores: a signal that a loaded machine delivers seconds late
+    # still lands mid-run (the run stops at once when it arrives)
+    exp = tmp_path / "exp.toml"
+    exp.write_text('planners = ["aif-one-step"]\nseeds = 200\nsteps = 6000\n')
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "scc_opt", "run", str(exp), "--out", str(out), "--workers", "2"]
     p = subprocess.Popen(

@@ -28,6 +28,17 @@ coupled schedule along its trajectory:
    ``F`` decreases (else ``Delta`` shrinks by 4, at most :data:`MAX_SHRINKS` times);
    ``Delta`` doubles after a step that reached the region's edge with a ratio of actual to
    predicted decrease above 3/4;
+   With ``scp_model = "gauss-newton"`` the model also carries the curvature of ``f``
+   through ``a``: ``P`` depends on ``a_tau s_tau`` only, so ``d^2 f/da^2 = diag(s/a) H_s
+   diag(s/a)`` with ``H_s`` the Hessian of ``f`` in ``s`` (PSD: ``f`` is convex in
+   ``s``), and with ``B = diag(s/a) D G`` (``D`` the rows ``grad a(mu_tau)'``) the QP's
+   Hessian gains ``M = B' H_s B`` (PSD, so the QP stays convex); the dropped term
+   ``sum_tau (df/da_tau) G_tau' nabla^2 a(mu_tau) G_tau`` is what Gauss-Newton leaves out.
+   With ``scp_model = "newton"`` that term is kept too (``nabla^2 a`` by central
+   differences of ``grad a``, which is continuous: the map's spline is bicubic) and the
+   QP's Hessian ``2 H_ce + M_GN + sum_tau ...`` is projected onto the PSD cone (its
+   eigenvalues clipped at ``1e-10`` of the largest), so the QP stays convex. The trust
+   region and the acceptance test are unchanged, so the objective still never increases;
 2. sensing block: the coupled program along ``mu(U^{j+1})`` (integer ``k``, the planner's
    ``integer`` mode), accepted only if the exact ``F`` decreases; skipped when the control
    block kept ``U`` (``k`` is then already the program's answer there).
@@ -62,7 +73,7 @@ import numpy as np
 
 from ..core import clock
 from ..core.errors import ConfigError
-from ..core.validation import as_int, as_positive
+from ..core.validation import as_bool, as_int, as_positive
 from ..inference import Belief, clamp_to_grid, information_gain_grad
 from ..model.channel import polar_to_xy
 from .base import Plan, PlannerOptions
@@ -74,10 +85,14 @@ from .registry import register
 from .sensing.options import SensingOptions, resolve_k_bounds
 from .sensing.rules import make_rule
 
-__all__ = ["JointOptions", "JointPlanner", "SCPResult", "MAX_SHRINKS"]
+__all__ = ["JointOptions", "JointPlanner", "SCPResult", "MAX_SHRINKS", "SCP_MODELS"]
 
 #: Trust-region reductions tried per control block before the block gives up.
 MAX_SHRINKS = 4
+#: The state entries the channel reads, ``(rho, psi)``.
+NX_POS = 2
+#: The control block's models of ``f`` in ``U`` (``scp_model``).
+SCP_MODELS = ("linear", "gauss-newton", "newton")
 
 
 @dataclass(frozen=True)
@@ -92,6 +107,14 @@ class JointOptions(ControlOptions, SensingOptions, PlannerOptions):
         Largest number of SCP iterations (0: the start alone).
     trust_region : float, default 1.0
         Initial half-width ``Delta`` of the box trust region on ``U`` [input units].
+    scp_model : {"linear", "gauss-newton", "newton"}, default "linear"
+        The control block's model of ``f`` in ``U``: its linearisation, that plus the
+        Gauss-Newton curvature ``B' H_s B``, or plus the full second-order term, the model's
+        Hessian projected onto the PSD cone (module docstring).
+    scp_warm_start : bool, default false
+        Also start from the previous plan shifted by one step (its last input and ``k``
+        repeated), and keep the start with the lower exact ``F``; and start each sensing
+        block's relaxation from the current schedule.
     """
 
     objective: str = "risk-ambiguity"
@@ -99,6 +122,8 @@ class JointOptions(ControlOptions, SensingOptions, PlannerOptions):
     scp_tol: float = 1e-6
     scp_max_iter: int = 20
     trust_region: float = 1.0
+    scp_model: str = "linear"
+    scp_warm_start: bool = False
 
     def __post_init__(self):
         ControlOptions.__post_init__(self)
@@ -124,6 +149,12 @@ class JointOptions(ControlOptions, SensingOptions, PlannerOptions):
         if tr > 1e6:
             raise ConfigError(f"expected at most 1e6, got {tr:g}", field="trust_region")
         s(self, "trust_region", tr)
+        s(self, "scp_warm_start", as_bool("scp_warm_start", self.scp_warm_start))
+        if self.scp_model not in SCP_MODELS:
+            raise ConfigError(
+                f"expected one of {', '.join(SCP_MODELS)}, got {self.scp_model!r}",
+                field="scp_model",
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,6 +205,7 @@ class JointPlanner(QPPlanner):
         self._daqp = daqp
         sens = scenario.sensing
         self._grad_scale = sens.nominal_info_coeff / sens.snr  # grad a = a0 grad gamma / gamma0
+        self._prev = None  # the last plan's (U, k), for scp_warm_start
 
     # ------------------------------------------------------------------ exact objective
     def _channel(self, m, U):
@@ -230,16 +262,103 @@ class JointPlanner(QPPlanner):
             d = d + epi
         return self.cq.G.T @ d.ravel()
 
+    def curvature(self, m, W, U, k) -> np.ndarray:
+        r"""``M = B' H_s B`` (2N, 2N), the Gauss-Newton curvature of ``f(s, a(mu(U)))`` in
+        ``U`` (module docstring): ``H_s`` the Hessian of the ``a``-part of ``f`` in ``s``
+        (complex step), ``B = diag(s/a) D G``. PSD up to rounding (symmetrised)."""
+        mu, a = self._channel(m, U)
+        s = np.asarray(k, dtype=float) ** 2
+        model = self.program.objective_model.with_channel(a).with_epistemic(None)
+        N = s.size
+        _, _, Hs = model.fgh(W, s, np.arange(N))
+        grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
+        Ja = np.einsum("ti,tij->tj", grad_a, self.cq.G.reshape(N, grad_a.shape[1], -1))
+        B = (s / a)[:, None] * Ja  # (N, 2N)
+        Mc = B.T @ Hs @ B
+        return 0.5 * (Mc + Mc.T)
+
+    def second_order(self, m, W, U, k) -> np.ndarray:
+        r"""The Hessian of ``f(s, a(mu(U)))`` in ``U`` (2N, 2N) at fixed ``s = k^2``:
+        ``M_GN + sum_tau (df/da_tau) G_tau' nabla^2 a(mu_tau) G_tau`` (module docstring;
+        ``nabla^2 a`` by central differences of ``grad a`` in ``(rho, psi)``)."""
+        mu, a = self._channel(m, U)
+        s = np.asarray(k, dtype=float) ** 2
+        model = self.program.objective_model.with_channel(a).with_epistemic(None)
+        _, g = model.fg(W, s[None, :])
+        dfda = s / a * (g[0] - model.alpha)  # (N,)
+        sens = self.scenario.sensing
+        N = s.size
+        Ha = np.zeros((N, NX_POS, NX_POS))  # nabla^2 a in (rho, psi): the channel's arguments
+        for i in range(NX_POS):
+            h = 1e-5 * (1.0 + np.abs(mu[:, i]))
+            e = np.zeros_like(mu)
+            e[:, i] = h
+            gp = sens.snr_grad(mu + e)[:, :NX_POS]
+            gm = sens.snr_grad(mu - e)[:, :NX_POS]
+            Ha[:, :, i] = self._grad_scale * (gp - gm) / (2.0 * h[:, None])
+        Ha = 0.5 * (Ha + Ha.transpose(0, 2, 1))
+        G = self.cq.G.reshape(N, -1, self.cq.G.shape[1])[:, :NX_POS, :]  # (N, 2, 2N)
+        T = np.einsum("t,tai,tab,tbj->ij", dfda, G, Ha, G)
+        return self.curvature(m, W, U, k) + 0.5 * (T + T.T)
+
+    def newton_curvature(self, m, W, U, k, H2) -> np.ndarray | None:
+        r"""The ``scp_model = "newton"`` curvature: ``Mc`` (2N, 2N) with ``H2 + Mc`` the PSD
+        projection of ``H2 +`` :meth:`second_order` (``H2 = 2 H_ce``; eigenvalues clipped
+        at ``1e-10`` of the largest), or None if that is not finite or not positive."""
+        P = H2 + self.second_order(m, W, U, k)
+        w, V = np.linalg.eigh(0.5 * (P + P.T))
+        if not np.all(np.isfinite(w)) or w[-1] <= 0:
+            return None
+        Pp = (V * np.maximum(w, 1e-10 * w[-1])) @ V.T
+        return 0.5 * (Pp + Pp.T) - H2
+
+    def _better_start(self, m, W, data, U, k):
+        """``(U0, k0, fresh)``: the coupled start ``(U, k)`` or, if it is feasible and its
+        exact ``F`` lower, the previous plan shifted (``fresh`` False: its ``k`` is not the
+        sensing block's answer there)."""
+        cand = self._shifted_start(m, W, data)
+        if cand is None:
+            return U, k, True
+        Uc, kc = cand
+        if data.b.size and (data.A @ Uc.ravel() - data.b).max() > 1e-9:
+            return U, k, True
+        Fc, _ = self.exact_objective(m, W, data, Uc, kc)
+        F0, _ = self.exact_objective(m, W, data, U, k)
+        if math.isfinite(Fc) and Fc < F0:
+            return Uc, kc, False
+        return U, k, True
+
+    def reset(self, rng=None):
+        super().reset(rng)
+        self._prev = None
+
+    def _shifted_start(self, m, W, data):
+        """The previous plan shifted by one step, ``(U, k)``, or None (the first step, a
+        shape or range that does not fit)."""
+        prev = self._prev
+        if prev is None:
+            return None
+        U, k = prev
+        U = np.vstack([U[1:], U[-1:]])
+        k = np.concatenate([k[1:], k[-1:]])
+        if not (np.all(np.isfinite(U)) and self._in_range(k)):
+            return None
+        return U, k.astype(int)
+
     # ------------------------------------------------------------------ blocks
-    def _qp(self, data, c, U0, delta):
-        """DAQP on ``min U'HU + (2f + c)'U`` s.t. ``A U <= b``, ``|U - U0|_inf <= delta``."""
+    def _qp(self, data, c, U0, delta, Mc=None):
+        """DAQP on ``min U'HU + (2f + c)'U + 1/2 (U - U0)'Mc(U - U0)`` s.t. ``A U <= b``,
+        ``|U - U0|_inf <= delta`` (``Mc`` the Gauss-Newton curvature, or None)."""
         u0 = U0.ravel()
         n, mrows = u0.size, data.b.size
         A = data.A if mrows else np.zeros((0, n))
         bu = np.concatenate([u0 + delta, data.b])
         bl = np.concatenate([u0 - delta, np.full(mrows, -1e30)])
         sense = np.zeros(n + mrows, dtype=np.int32)
-        x, _, flag, _ = self._daqp.solve(2.0 * data.H, 2.0 * data.f + c, A, bu, bl, sense)
+        P, q = 2.0 * data.H, 2.0 * data.f + c
+        if Mc is not None:
+            P, q = P + Mc, q - Mc @ u0
+        x, _, flag, _ = self._daqp.solve(P, q, A, bu, bl, sense)
         if int(flag) not in (1, 2):
             return None
         x = np.asarray(x, dtype=float)
@@ -277,17 +396,28 @@ class JointPlanner(QPPlanner):
             F_start = F
             # control block
             c = self.linear_term(m, W, U, k)
+            Mc = None
+            if o.scp_model != "linear" and np.all(np.isfinite(c)):
+                if o.scp_model == "newton":
+                    Mc = self.newton_curvature(m, W, U, k, 2.0 * data.H)
+                else:
+                    Mc = self.curvature(m, W, U, k)
+                if Mc is not None and not np.all(np.isfinite(Mc)):
+                    Mc = None  # the linear model, as without the option
             if np.all(np.isfinite(c)):
                 u = U.ravel()
                 model0 = u @ data.H @ u + (2.0 * data.f + c) @ u
                 for _ in range(MAX_SHRINKS + 1):
-                    Uc = self._qp(data, c, U, delta)
+                    Uc = self._qp(data, c, U, delta, Mc)
                     nqp += 1
                     if Uc is None:
                         delta *= 0.25
                         continue
                     uc = Uc.ravel()
                     pred = model0 - (uc @ data.H @ uc + (2.0 * data.f + c) @ uc)
+                    if Mc is not None:
+                        du = uc - u
+                        pred -= 0.5 * du @ Mc @ du
                     Fc, fc = self.exact_objective(m, W, data, Uc, k)
                     if math.isfinite(Fc) and Fc < F:
                         edge = np.abs(uc - u).max() >= 0.999 * delta
@@ -300,6 +430,8 @@ class JointPlanner(QPPlanner):
             # sensing block (skipped while k is already the program's answer at this U)
             if not fresh:
                 mu, _ = self._channel(m, U)
+                if o.scp_warm_start:  # the relaxation starts from the current schedule
+                    self.program.root_start = np.asarray(k, dtype=float) ** 2
                 dec = self._decide(W, mu, deadline)
                 nsens += 1
                 fresh = True
@@ -343,7 +475,11 @@ class JointPlanner(QPPlanner):
                     data = self.cq.fill(m, W, xd, u_prev)
                     # a constant channel: the blocks share no variable, the start is the answer
                     iters = o.scp_max_iter if self.scenario.sensing.varying else 0
-                    r = self.scp(m, W, data, U, k, fresh=True, max_iter=iters, deadline=deadline)
+                    U0, k0, fresh = U, k, True
+                    if o.scp_warm_start and iters:
+                        U0, k0, fresh = self._better_start(m, W, data, U, k)
+                        info["scp_start"] = "shifted" if U0 is not U else "coupled"
+                    r = self.scp(m, W, data, U0, k0, fresh=fresh, max_iter=iters, deadline=deadline)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError, ConfigError) as exc:
                 info.update(
                     scp_iterations=0,
@@ -371,6 +507,7 @@ class JointPlanner(QPPlanner):
                     scp_sensing_solves=r.sensing_solves,
                 )
         self.control.u_prev = np.asarray(U[0], dtype=float).copy()
+        self._prev = (np.array(U, dtype=float), np.asarray(k, dtype=int).copy())
         plan = Plan(
             u=U[0],
             k_next=k[0],

@@ -175,6 +175,11 @@ class CoupledSensing:
         # relative certificate gap at which the Newton relaxation stops
         self._inner_rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
         self.fallbacks = 0
+        #: ``s`` (N,) the next :meth:`solve`'s root relaxation starts from (then cleared),
+        #: or None for ``beta / alpha``: a caller that solves along a slowly changing
+        #: channel (the joint planner's SCP) hands it the last schedule. The relaxation is
+        #: convex, so the start changes its iterations, not its answer or certificate.
+        self.root_start = None
         self._conic = None
         if self.relaxation == "clarabel":
             self._build_conic()
@@ -354,8 +359,13 @@ class CoupledSensing:
         N = self.N
         kl0 = np.full(N, float(self.k_min))
         kh0 = np.full(N, float(self.k_max))
+        s0, self.root_start = self.root_start, None
+        if s0 is not None:
+            s0 = np.asarray(s0, dtype=float)
+            if s0.shape != (N,) or not np.all(np.isfinite(s0)):
+                s0 = None
         s_root, root_lb, root_status, solve_time = self._relax(
-            W, kl0, kh0, self.relaxation, None, deadline
+            W, kl0, kh0, self.relaxation, s0, deadline
         )
 
         def result(k, fk, bound, status, nodes, solve_time, s=None):
