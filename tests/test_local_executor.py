@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from .conftest import default_sigint
 from .plugin_pkg import write_package, write_planner
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,7 +206,7 @@ def test_ctrl_c_to_the_process_group_stops_a_cli_run_with_workers(tmp_path):
     cmd = [sys.executable, "-m", "scc_opt", "run", str(exp), "--out", str(out), "--workers", "2"]
     p = subprocess.Popen(
         cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=default_sigint,
     )  # fmt: skip
     try:
         first = p.stderr.readline()  # the status line: the workers start now
