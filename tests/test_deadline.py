@@ -313,8 +313,8 @@ def test_fleet_closed_loop_with_an_unreached_deadline_is_unchanged():
 
 def test_the_reserve_is_the_longest_recent_tail(manual):
     b = clock.DeadlineBudget(20.0)
-    assert b.start() == pytest.approx(0.020)  # no reserve yet
-    manual.t = 0.026  # 6 ms past the search deadline
+    assert b.start() == pytest.approx(0.015)  # no tail yet: a quarter kept back
+    manual.t = 0.021  # 6 ms past the search deadline
     b.finish()
     assert b.reserve_ms == pytest.approx(1.25 * 6.0)
     manual.t = 1.0
@@ -339,7 +339,7 @@ def test_the_reserve_is_the_longest_recent_tail(manual):
     b.finish()
     assert b.reserve_ms == pytest.approx(15.0)
     b.reset()
-    assert b.reserve_ms == 0.0
+    assert b.reserve_ms == pytest.approx(5.0)
     none = clock.DeadlineBudget(None)
     assert none.start() is None
     none.finish()
@@ -360,12 +360,13 @@ def test_a_planner_hands_down_its_deadline_less_the_reserve(manual, monkeypatch)
 
     monkeypatch.setattr(p.rule, "decide", spy)
     p.plan(_belief(sc), 0)
-    assert seen[0] == pytest.approx(0.020)
-    assert p.budget.reserve_ms == pytest.approx(12.5)
+    assert seen[0] == pytest.approx(0.015)  # a quarter kept back before any tail
+    # 15 ms past it: 1.25 x 15 ms, capped so the search keeps a quarter of the deadline
+    assert p.budget.reserve_ms == pytest.approx(15.0)
     manual.t = 5.0
     p.plan(_belief(sc), 1)
-    assert seen[1] == pytest.approx(5.0 + 0.0075)
+    assert seen[1] == pytest.approx(5.0 + 0.005)
     p.reset()
     manual.t = 9.0
     p.plan(_belief(sc), 0)
-    assert seen[2] == pytest.approx(9.0 + 0.020)  # a new run starts without a reserve
+    assert seen[2] == pytest.approx(9.0 + 0.015)  # a new run starts from the initial reserve

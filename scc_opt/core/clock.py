@@ -36,7 +36,9 @@ class DeadlineBudget:
     absolute time the searches must stop by, ``ms - reserve`` from now (never less than
     :attr:`MIN_SHARE` of ``ms``); :meth:`finish` measures the plan's time past that point,
     and the reserve becomes :attr:`MARGIN` times the longest tail of the last
-    :attr:`WINDOW` plans that had one. Without ``ms`` both are no-ops: nothing changes.
+    :attr:`WINDOW` plans that had one. Before any tail is measured (a run's first plans)
+    the reserve is :attr:`INITIAL_SHARE` of ``ms``. Without ``ms`` both are no-ops: nothing
+    changes.
 
     Parameters
     ----------
@@ -45,6 +47,7 @@ class DeadlineBudget:
     """
 
     MIN_SHARE = 0.25
+    INITIAL_SHARE = 0.25
     MARGIN = 1.25
     WINDOW = 20
 
@@ -54,7 +57,7 @@ class DeadlineBudget:
 
     def reset(self) -> None:
         """Forget the tails measured (a new run)."""
-        self.reserve_ms = 0.0
+        self.reserve_ms = 0.0 if self.ms is None else self.INITIAL_SHARE * self.ms
         self._tails: deque[float] = deque(maxlen=self.WINDOW)
         self._t0 = self._stop = None
 
