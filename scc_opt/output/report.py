@@ -406,8 +406,8 @@ def rebuild_report(results_dir: str | Path, figures: bool = True) -> Path:
     Raises
     ------
     ConfigError
-        Not a results folder with saved runs, the experiment file is gone or changed, or
-        runs are missing.
+        As :func:`load_saved`, and a folder whose files cannot be rewritten (a hand-edited
+        ``report.md``, saved runs changed since).
     """
     out = Path(results_dir)
     exp, results = load_saved(out, check=True)
