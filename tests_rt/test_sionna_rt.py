@@ -82,3 +82,14 @@ def test_map_then_fifty_steps_of_coupled_n10(tmp_path, capsys):
     for r in rows:
         assert np.isfinite(r["total_cost"]["mean"]) and 1 <= r["mean_subcarriers"] <= 64
     assert cli.main(["map", "show", str(maps / "canyon.toml"), "--results", str(out)]) == 0
+
+
+def test_a_base_station_inside_a_building_or_outside_the_scene_is_refused(tmp_path, capsys):
+    out = tmp_path / "m.toml"
+    base = ["map", "sionna", "--scene", "munich", "--altitude", "30", "--size", "100"]
+    # (0, 0, 25) in Munich is inside a building: every probe ray meets a wall from behind
+    for bs, what in ((["0", "0", "25"], "inside an object"), (["5000", "0", "25"], "outside")):
+        assert cli.main([*base, "--bs", *bs, "--samples", "1e4", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "field '--bs'" in err and what in err and err.count("\n") == 1
+        assert not out.exists()

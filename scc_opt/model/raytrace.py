@@ -368,6 +368,45 @@ def sionna_version() -> str:
         return "unknown"
 
 
+#: Rays cast from the base station to tell whether it sits inside an object: up and the
+#: four horizontal directions; inside if most of them meet a surface from behind.
+_PROBES = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, -1.0, 0.0))
+
+
+def _check_site(scene, mi, bs) -> None:
+    """Refuse a base station outside the scene's footprint or inside one of its objects
+    (most probe rays meet a surface whose outward normal points along the ray: its back)."""
+    import drjit as dr
+
+    mis = scene.mi_scene
+    bb = mis.bbox()
+    lo = [float(np.ravel(np.asarray(v))[0]) for v in (bb.min.x, bb.min.y)]
+    hi = [float(np.ravel(np.asarray(v))[0]) for v in (bb.max.x, bb.max.y)]
+    finite = all(math.isfinite(v) for v in (*lo, *hi))
+    if finite and not (lo[0] <= bs[0] <= hi[0] and lo[1] <= bs[1] <= hi[1]):
+        raise ConfigError(
+            f"the base station ({bs[0]:g}, {bs[1]:g}) is outside the scene, which spans"
+            f" x in [{lo[0]:.0f}, {hi[0]:.0f}] and y in [{lo[1]:.0f}, {hi[1]:.0f}] m",
+            "--bs",
+        )
+    if not finite:  # an empty scene: nothing to be inside
+        return
+    back = 0
+    for d in _PROBES:
+        ray = mi.Ray3f(mi.Point3f(*bs), mi.Vector3f(*d))
+        si = mis.ray_intersect(ray)
+        valid = bool(np.ravel(np.asarray(si.is_valid()))[0])
+        if valid and float(np.ravel(np.asarray(dr.dot(si.n, ray.d)))[0]) > 0:
+            back += 1
+    if back > len(_PROBES) // 2:
+        raise ConfigError(
+            f"the base station ({bs[0]:g}, {bs[1]:g}, {bs[2]:g}) is inside an object of the"
+            f" scene ({back} of {len(_PROBES)} rays from it meet a surface from behind);"
+            " move it outside the building or above its roof",
+            "--bs",
+        )
+
+
 def compute_radio_map(
     scene: str,
     *,
@@ -408,11 +447,12 @@ def compute_radio_map(
         sc = rt.load_scene() if path is None else rt.load_scene(path, merge_shapes=True)
     except Exception as exc:  # noqa: BLE001 - a scene file that does not load: one line
         raise ConfigError(f"cannot load the scene: {exc}", "--scene") from None
+    bx, by, bz = (float(v) for v in bs)
+    _check_site(sc, mi, (bx, by, bz))
     sc.frequency = float(frequency)
     pol = "V"
     sc.tx_array = rt.PlanarArray(num_rows=1, num_cols=1, pattern=antenna, polarization=pol)
     sc.rx_array = rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization=pol)
-    bx, by, bz = (float(v) for v in bs)
     sc.add(rt.Transmitter("bs", position=mi.Point3f(bx, by, bz)))
     solver = rt.RadioMapSolver()
     try:
