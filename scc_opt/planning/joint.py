@@ -348,7 +348,7 @@ class JointPlanner(QPPlanner):
     # ------------------------------------------------------------------ blocks
     def _qp(self, data, c, U0, delta, Mc=None):
         """DAQP on ``min U'HU + (2f + c)'U + 1/2 (U - U0)'Mc(U - U0)`` s.t. ``A U <= b``,
-        ``|U - U0|_inf <= delta`` (``Mc`` the Gauss-Newton curvature, or None)."""
+        ``|U - U0|_inf <= delta`` (``Mc`` the second-order curvature, or None: linear)."""
         u0 = U0.ravel()
         n, mrows = u0.size, data.b.size
         A = data.A if mrows else np.zeros((0, n))
