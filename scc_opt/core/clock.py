@@ -59,15 +59,14 @@ class DeadlineBudget:
         """Forget the tails measured (a new run)."""
         self.reserve_ms = 0.0 if self.ms is None else self.INITIAL_SHARE * self.ms
         self._tails: deque[float] = deque(maxlen=self.WINDOW)
-        self._t0 = self._stop = None
+        self._stop = None
 
     def start(self) -> float | None:
         """The absolute :func:`now` time the plan's searches must stop by, or None."""
         if self.ms is None:
             return None
-        self._t0 = now()
         budget = max(self.ms - self.reserve_ms, self.MIN_SHARE * self.ms)
-        self._stop = self._t0 + 1e-3 * budget
+        self._stop = now() + 1e-3 * budget
         return self._stop
 
     def finish(self) -> None:

@@ -262,30 +262,32 @@ class JointPlanner(QPPlanner):
             d = d + epi
         return self.cq.G.T @ d.ravel()
 
-    def curvature(self, m, W, U, k) -> np.ndarray:
-        r"""``M = B' H_s B`` (2N, 2N), the Gauss-Newton curvature of ``f(s, a(mu(U)))`` in
-        ``U`` (module docstring): ``H_s`` the Hessian of the ``a``-part of ``f`` in ``s``
-        (complex step), ``B = diag(s/a) D G``. PSD up to rounding (symmetrised)."""
+    def _second_order_parts(self, m, W, U, k):
+        """``(mu, s, a, dfda, M_GN)`` at ``(U, k)``: one complex-step pass gives ``f``'s
+        gradient and Hessian in ``s`` (the ``a``-part of ``f``; module docstring)."""
         mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
         model = self.program.objective_model.with_channel(a).with_epistemic(None)
         N = s.size
-        _, _, Hs = model.fgh(W, s, np.arange(N))
+        _, g, Hs = model.fgh(W, s, np.arange(N))
+        dfda = s / a * (g - model.alpha)  # (N,)
         grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
         Ja = np.einsum("ti,tij->tj", grad_a, self.cq.G.reshape(N, grad_a.shape[1], -1))
         B = (s / a)[:, None] * Ja  # (N, 2N)
         Mc = B.T @ Hs @ B
-        return 0.5 * (Mc + Mc.T)
+        return mu, s, a, dfda, 0.5 * (Mc + Mc.T)
+
+    def curvature(self, m, W, U, k) -> np.ndarray:
+        r"""``M = B' H_s B`` (2N, 2N), the Gauss-Newton curvature of ``f(s, a(mu(U)))`` in
+        ``U`` (module docstring): ``H_s`` the Hessian of the ``a``-part of ``f`` in ``s``
+        (complex step), ``B = diag(s/a) D G``. PSD up to rounding (symmetrised)."""
+        return self._second_order_parts(m, W, U, k)[-1]
 
     def second_order(self, m, W, U, k) -> np.ndarray:
         r"""The Hessian of ``f(s, a(mu(U)))`` in ``U`` (2N, 2N) at fixed ``s = k^2``:
         ``M_GN + sum_tau (df/da_tau) G_tau' nabla^2 a(mu_tau) G_tau`` (module docstring;
         ``nabla^2 a`` by central differences of ``grad a`` in ``(rho, psi)``)."""
-        mu, a = self._channel(m, U)
-        s = np.asarray(k, dtype=float) ** 2
-        model = self.program.objective_model.with_channel(a).with_epistemic(None)
-        _, g = model.fg(W, s[None, :])
-        dfda = s / a * (g[0] - model.alpha)  # (N,)
+        mu, s, a, dfda, M_gn = self._second_order_parts(m, W, U, k)
         sens = self.scenario.sensing
         N = s.size
         Ha = np.zeros((N, NX_POS, NX_POS))  # nabla^2 a in (rho, psi): the channel's arguments
@@ -299,7 +301,7 @@ class JointPlanner(QPPlanner):
         Ha = 0.5 * (Ha + Ha.transpose(0, 2, 1))
         G = self.cq.G.reshape(N, -1, self.cq.G.shape[1])[:, :NX_POS, :]  # (N, 2, 2N)
         T = np.einsum("t,tai,tab,tbj->ij", dfda, G, Ha, G)
-        return self.curvature(m, W, U, k) + 0.5 * (T + T.T)
+        return M_gn + 0.5 * (T + T.T)
 
     def newton_curvature(self, m, W, U, k, H2) -> np.ndarray | None:
         r"""The ``scp_model = "newton"`` curvature: ``Mc`` (2N, 2N) with ``H2 + Mc`` the PSD
@@ -316,7 +318,7 @@ class JointPlanner(QPPlanner):
         """``(U0, k0, fresh)``: the coupled start ``(U, k)`` or, if it is feasible and its
         exact ``F`` lower, the previous plan shifted (``fresh`` False: its ``k`` is not the
         sensing block's answer there)."""
-        cand = self._shifted_start(m, W, data)
+        cand = self._shifted_start()
         if cand is None:
             return U, k, True
         Uc, kc = cand
@@ -332,7 +334,7 @@ class JointPlanner(QPPlanner):
         super().reset(rng)
         self._prev = None
 
-    def _shifted_start(self, m, W, data):
+    def _shifted_start(self):
         """The previous plan shifted by one step, ``(U, k)``, or None (the first step, a
         shape or range that does not fit)."""
         prev = self._prev
