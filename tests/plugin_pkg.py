@@ -6,7 +6,8 @@ public API) with its inputs scaled by ``gain``; it can append a line per run to 
 does not enter the experiment's fingerprint) and kill its process once on its first call
 (``die_marker``: ``os._exit`` unless the marker file exists, which it creates first).
 ``misbehave`` breaks it at step 2 (or in ``reset``), for the tests of the guards; its
-``"os-exit"`` and ``"sigkill"`` end the process (run them in worker processes only).
+``"os-exit"`` and ``"sigkill"`` end the process (run them in worker processes only);
+``"ctrl-c-in-exec"`` raises ``KeyboardInterrupt`` from code run by ``exec``.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ SOURCE = textwrap.dedent(
                 os._exit(3)
             if bad == "sigkill":
                 os.kill(os.getpid(), signal.SIGKILL)
+            if bad == "ctrl-c-in-exec":  # a Ctrl-C that lands in code run from a string
+                exec("raise KeyboardInterrupt")
             k_next = {"k-float": 3.5, "k-bool": True, "k-nan": float("nan")}.get(bad, p.k_next)
             u = np.zeros(3) if bad == "u3" else p.u * g
             k_seq = p.k_sequence + 1 if bad == "k-mismatch" else p.k_sequence

@@ -12,6 +12,7 @@ import pytest
 import scc_opt
 
 from .conftest import default_sigint
+from .plugin_pkg import write_package, write_planner
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = Path(sys.executable).with_name("scc-opt")
@@ -114,3 +115,24 @@ def test_ctrl_c_during_imports_is_handled(tmp_path, monkeypatch):
     assert p.returncode == 130, p.stderr
     assert "Traceback" not in p.stderr and "interrupted" in p.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_python_m_exits_130_after_a_ctrl_c_in_code_run_from_a_string(tmp_path):
+    # CPython's `python -m` remembers a KeyboardInterrupt that escaped an exec() of a string
+    # even when it was caught (dataclasses, namedtuple and multiprocessing build code that
+    # way), and would die by SIGINT (-2) instead of exiting with the 130 main() returned
+    site = write_package(tmp_path / "site", "user_pkg_int")
+    pl = write_planner(tmp_path / "p.toml", "user_pkg_int:Echo", misbehave="ctrl-c-in-exec")
+    exp = tmp_path / "exp.toml"
+    exp.write_text(f'planners = ["{pl}"]\nseeds = 1\nsteps = 5\n')
+    out = tmp_path / "out"
+    p = subprocess.run(
+        [sys.executable, "-m", "scc_opt", "run", str(exp), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(site)])},
+    )
+    assert p.returncode == 130, (p.returncode, p.stderr)
+    assert p.stderr.strip().splitlines()[-1] == "scc-opt: interrupted; no results written"
+    assert "Traceback" not in p.stderr and not out.exists()

@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -263,3 +264,29 @@ def test_workers_exit_when_their_parent_is_killed():
     finally:
         with contextlib.suppress(ProcessLookupError):  # what is left of its group
             os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_a_ctrl_c_that_another_thread_receives_waits_for_the_end_of_the_hold():
+    # the kernel hands a process-wide SIGINT to any thread that does not block it (a BLAS
+    # thread, say); Python then raises KeyboardInterrupt in the main thread. Sent to such a
+    # thread explicitly, during the hold: it is raised when the hold ends, not inside it
+    from scc_opt.runner.executors import _sigint_held
+
+    other = threading.Event()
+    helper = threading.Thread(target=other.wait, daemon=True)
+    helper.start()  # before the hold: SIGINT is not blocked there
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    inside = []
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_held():
+                signal.pthread_kill(helper.ident, signal.SIGINT)
+                for _ in range(20):  # Python runs its handlers between bytecodes
+                    time.sleep(0.01)
+                inside.append("done")
+        assert inside == ["done"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    finally:
+        signal.signal(signal.SIGINT, before)
+        other.set()

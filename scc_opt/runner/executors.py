@@ -66,20 +66,35 @@ _POLL_S = 0.5
 
 @contextlib.contextmanager
 def _sigint_held():
-    """SIGINT blocked in this thread for the block: a Ctrl-C meanwhile is delivered at its end.
+    """SIGINT held for the block: a Ctrl-C meanwhile raises ``KeyboardInterrupt`` at its end.
 
-    A process spawned meanwhile starts with SIGINT blocked (the signal mask is inherited),
-    so a Ctrl-C sent to the whole process group while its interpreter starts cannot raise
-    ``KeyboardInterrupt`` there (the worker's initializer ignores SIGINT, then unblocks it).
+    Two things hold it. This thread blocks SIGINT, so a process spawned meanwhile starts
+    with it blocked (the signal mask is inherited) and a Ctrl-C sent to the whole process
+    group while its interpreter starts cannot raise ``KeyboardInterrupt`` there (the
+    worker's initializer ignores SIGINT, then unblocks it). And, in the main thread,
+    Python's handler only notes the signal meanwhile: the kernel hands a process-wide
+    SIGINT to any thread that does not block it (a BLAS thread, say), and Python would then
+    raise ``KeyboardInterrupt`` in the main thread in the middle of the block, say between
+    starting a worker and sending it its start-up data (the worker then dies with a
+    traceback of its own).
     """
     if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
         yield
         return
+    noted: list[int] = []
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.signal(signal.SIGINT, lambda *_: noted.append(1)) if main else None
     old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        if main:
+            signal.signal(signal.SIGINT, handler)  # a SIGINT still pending is noted first
+            if noted and callable(handler):
+                handler(signal.SIGINT, None)  # Python's default handler: KeyboardInterrupt
+            elif noted and handler == signal.SIG_DFL:  # pragma: no cover - Python sets one
+                os.kill(os.getpid(), signal.SIGINT)
 
 
 # in a worker process: (board, slot); the board holds (pid, row, seed) per worker, row -1
@@ -175,11 +190,12 @@ class _WorkerPool:
 
         ctx = mp.get_context("spawn")
         self.specs = {s.task: s for s in specs}
-        self.board = ctx.Array("q", [0, -1, -1] * workers, lock=False)
-        slots = ctx.Value("i", 0)
-        self.pool = ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_init_worker, initargs=(self.board, slots)
-        )
+        with _sigint_held():  # not interrupted midway (sharedctypes runs code from strings)
+            self.board = ctx.Array("q", [0, -1, -1] * workers, lock=False)
+            slots = ctx.Value("i", 0)
+            self.pool = ProcessPoolExecutor(
+                workers, mp_context=ctx, initializer=_init_worker, initargs=(self.board, slots)
+            )
         self.futures: dict = {}
         self.processes: list = []
         self.manager = self.result_queue = None
