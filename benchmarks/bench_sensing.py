@@ -63,7 +63,7 @@ def main(argv=None):
     print(header)
     for mode in ("relaxed", "round", "exact"):
         for bound in ("riccati", "clarabel"):
-            cs = CoupledSensing(sc, N, integer=mode, bound=bound)
+            cs = CoupledSensing(sc, N, integer=mode, relaxation=bound)
             cs.solve(beliefs[0])  # warm-up (cvxpy compiles the DPP problem on first solve)
             reps = 1 if mode == "exact" else args.reps
             times, stimes, nodes, gaps, status = [], [], [], [], Counter()

@@ -184,15 +184,28 @@ def test_root_bounds_agree_with_budget_and_node_box():
 
 # ----------------------------------------------------------------------------- integer modes
 @pytest.mark.parametrize(
-    ("bound", "chords"), [("riccati", True), ("riccati", False), ("clarabel", True)]
+    ("bound", "chords", "envelope"),
+    [
+        ("riccati", True, True),
+        ("riccati", True, False),
+        ("riccati", False, True),
+        ("riccati", False, False),
+        ("clarabel", True, True),
+    ],
 )
 @pytest.mark.parametrize("N", [1, 2])
-def test_exact_matches_brute_force(N, bound, chords):
+def test_exact_matches_brute_force(N, bound, chords, envelope):
     rng = np.random.default_rng(20 + N)
     for alpha in ALPHAS:
         sc = load_scenario("paper", K=8, alpha=alpha)
         cs = CoupledSensing(
-            sc, N, relaxation=bound, sensing_tol=1e-11, chords=chords, integer="exact"
+            sc,
+            N,
+            relaxation=bound,
+            sensing_tol=1e-11,
+            chords=chords,
+            envelope=envelope,
+            integer="exact",
         )
         for W in (spd(rng), spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N)
@@ -208,14 +221,22 @@ def test_exact_matches_brute_force(N, bound, chords):
             assert res.bound <= res.objective + 1e-9 * abs(res.objective)
 
 
-@pytest.mark.parametrize("bound", ["riccati", "clarabel"])
+@pytest.mark.parametrize(
+    ("bound", "envelope"), [("riccati", True), ("riccati", False), ("clarabel", True)]
+)
 @pytest.mark.parametrize(("N", "budget"), [(2, 9), (3, 10)])
-def test_exact_with_budget_matches_brute_force(N, budget, bound):
+def test_exact_with_budget_matches_brute_force(N, budget, bound, envelope):
     rng = np.random.default_rng(40 + N)
-    for alpha in (1e-3, 1e-2):
+    for alpha in (1e-3, 1e-2, 1e-1):
         sc = load_scenario("paper", K=8, alpha=alpha)
         cs = CoupledSensing(
-            sc, N, budget=budget, relaxation=bound, sensing_tol=1e-11, integer="exact"
+            sc,
+            N,
+            budget=budget,
+            relaxation=bound,
+            sensing_tol=1e-11,
+            envelope=envelope,
+            integer="exact",
         )
         for W in (spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N, budget=budget)
@@ -335,3 +356,59 @@ def test_chord_bound_is_valid_and_tighter(alpha):
         assert lb_off <= lb_on + tol
         assert lb_on <= best + tol
         assert lb_on > lb_off  # strictly tighter: the separable curvature is gone
+
+
+# ----------------------------------------------------------------------------- integer envelope
+@pytest.mark.parametrize("alpha", [1e-3, 1e-1, 1.0])
+def test_integer_envelope_bound_is_valid_and_above_the_box_certificate(alpha):
+    # B(s) at random points and nodes: below every integer schedule of the node (brute force
+    # over the node's schedules, reference covariances) and never below the continuous
+    # relaxation's certificate at the same point
+    from scc_opt.planning.sensing.certificate import linear_lower_bound
+    from scc_opt.planning.sensing.envelope import integer_bound
+
+    sc = load_scenario("paper", K=6, alpha=alpha)
+    N = 3
+    cs = CoupledSensing(sc, N, integer="exact")
+    obj = cs.objective_model
+    gammas = ref_gammas(sc, N)
+    rng = np.random.default_rng(int(7 / alpha))
+    for _ in range(6):
+        W = spd(rng)
+        kl = rng.integers(1, 4, N).astype(float)
+        kh = np.minimum(kl + rng.integers(0, 4, N), 6).astype(float)
+        s = rng.uniform(kl**2, kh**2)
+        b, kstar = integer_bound(obj, W, s, kl, kh)
+        boxes = [range(int(a), int(c) + 1) for a, c in zip(kl, kh, strict=True)]
+        best = min(ref_cost(sc, W, np.array(ks), gammas) for ks in itertools.product(*boxes))
+        tol = 1e-10 * max(1.0, abs(best))
+        assert b <= best + tol
+        f, g = obj.fg(W, s[None, :])
+        assert b >= linear_lower_bound(f[0], g[0], s, kl**2, kh**2) - tol
+        assert np.all((kstar >= kl) & (kstar <= kh)) and np.all(kstar == np.round(kstar))
+
+
+def test_a_fixed_point_of_the_envelope_certifies_its_schedule():
+    # where the slot-wise integer minimisers reproduce themselves, the bound equals the
+    # objective of that schedule, which is then the optimum (brute force)
+    from scc_opt.planning.sensing.envelope import envelope_bound
+
+    sc = load_scenario("paper", K=8, alpha=1e-1)
+    N = 3
+    cs = CoupledSensing(sc, N, integer="exact")
+    gammas = ref_gammas(sc, N)
+    rng = np.random.default_rng(11)
+    kl, kh = np.ones(N), np.full(N, 8.0)
+    fixed = 0
+    for W in [np.array(sc.W0)] + [spd(rng, 1e-3, 1e-1) for _ in range(5)]:
+        s = cs.relax(W)[0]
+        env = envelope_bound(cs.objective_model, W, s, kl, kh, 1e-12)
+        k_ref, f_ref = brute_force(sc, W, N)
+        tol = 1e-9 * max(1.0, abs(f_ref))
+        assert env.bound <= f_ref + tol
+        if env.integral:
+            fixed += 1
+            k = np.sqrt(env.s)
+            np.testing.assert_allclose(env.bound, ref_cost(sc, W, k, gammas), rtol=1e-10)
+            np.testing.assert_allclose(env.bound, f_ref, rtol=1e-9)
+    assert fixed >= 1

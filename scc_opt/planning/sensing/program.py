@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core import clock
 from ...core.errors import ConfigError
 from ...core.validation import as_bool, as_choice, as_int, as_pd_matrix
 from ...model import NU, NX, Scenario
@@ -32,6 +33,7 @@ from .branch_bound import branch_and_bound
 from .certificate import linear_lower_bound
 from .conic import ConicRelaxation
 from .coupling import Coupling
+from .envelope import envelope_bound
 from .information import CovarianceObjective
 from .newton import Relaxation, budget_secant, newton_relax
 from .options import RELAXATIONS, SensingOptions, resolve_k_bounds
@@ -104,6 +106,10 @@ class CoupledSensing:
     clarabel_settings : dict, optional
     chords : bool
         Chord-strengthened relaxations on one-step intervals.
+    envelope : bool
+        With ``integer = "exact"``, every node's bound is also the integer envelope's
+        (:func:`~.envelope.envelope_bound`), which knows that ``k`` is an integer; off, the
+        search is the one before it (for comparisons).
     info_coeff : float or array_like of shape (N,), optional
         ``a_tau`` (default: the model's constant).
     **overrides
@@ -129,6 +135,7 @@ class CoupledSensing:
         terminal_Q=None,
         clarabel_settings: dict | None = None,
         chords: bool = True,
+        envelope: bool = True,
         info_coeff=None,
         **overrides,
     ):
@@ -159,6 +166,7 @@ class CoupledSensing:
             raise ConfigError("expected a dict of Clarabel settings", field="clarabel_settings")
         self.clarabel_settings = {**SENSING_CLARABEL, **(clarabel_settings or {})}
         self.chords = as_bool("chords", chords)
+        self.envelope = as_bool("envelope", envelope)
 
         goal = scenario.goal
         Qs = goal.Q_goal if stage_Q is None else as_pd_matrix("stage_Q", stage_Q, NX)
@@ -279,7 +287,7 @@ class CoupledSensing:
         backend = self.relaxation if backend is None else as_choice("backend", backend, RELAXATIONS)
         if s0 is not None:
             s0 = self._check_s(s0)
-        return self._relax(W, kl, kh, backend, s0)
+        return self._relax_continuous(W, kl, kh, backend, s0)
 
     def _newton(self, W, kl, kh, s0, deadline=None):
         # chords tighten integer searches; "relaxed" asks for the continuous relaxation itself
@@ -290,6 +298,26 @@ class CoupledSensing:
         return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep, deadline)
 
     def _relax(self, W, kl, kh, backend, s0, deadline=None):
+        r = self._relax_continuous(W, kl, kh, backend, s0, deadline)
+        return self._tighten(W, kl, kh, r, deadline)
+
+    def _tighten(self, W, kl, kh, r: Relaxation, deadline=None) -> Relaxation:
+        """The node's relaxation ``r`` with the integer envelope's bound (``integer =
+        "exact"``; design.md, "Branch and bound: the integer envelope") and its point to
+        branch on (without a budget: the envelope ignores the budget row)."""
+        if not (self.envelope and self.integer == "exact" and math.isfinite(r.bound)):
+            return r
+        if clock.passed(deadline):
+            return r
+        t0 = time.perf_counter()
+        env = envelope_bound(
+            self.objective_model, W, r.s, kl, kh, self._inner_rtol, deadline=deadline
+        )
+        dt = r.solve_time_s + time.perf_counter() - t0
+        s = r.s if self.budget is not None else env.s
+        return Relaxation(s, max(r.bound, env.bound), r.status, dt)
+
+    def _relax_continuous(self, W, kl, kh, backend, s0, deadline=None):
         if self.budget is not None and kl.sum() > self.budget + 1e-12 * self.budget:
             return Relaxation(kl**2, math.inf, "infeasible", 0.0)
         if backend == "clarabel" and np.any(kh > kl):
@@ -364,9 +392,9 @@ class CoupledSensing:
             s0 = np.asarray(s0, dtype=float)
             if s0.shape != (N,) or not np.all(np.isfinite(s0)):
                 s0 = None
-        s_root, root_lb, root_status, solve_time = self._relax(
-            W, kl0, kh0, self.relaxation, s0, deadline
-        )
+        root = self._relax_continuous(W, kl0, kh0, self.relaxation, s0, deadline)
+        s_root = root.s  # the continuous relaxation's point (``relaxed_s``)
+        s_start, root_lb, root_status, solve_time = self._tighten(W, kl0, kh0, root, deadline)
 
         def result(k, fk, bound, status, nodes, solve_time, s=None):
             if s is None:  # an integer schedule
@@ -396,7 +424,7 @@ class CoupledSensing:
         def repair(s, kl, kh):
             return round_repair(evaluate, s, kl, kh, self.coupling)
 
-        k = repair(s_root, kl0, kh0)
+        k = repair(s_start, kl0, kh0)
         fk = float(evaluate(k[None, :])[0])
         k, fk = local_search(evaluate, k, fk, self.k_min, self.k_max, self.coupling)
         if self.integer == "round":
@@ -406,7 +434,7 @@ class CoupledSensing:
         bb = branch_and_bound(
             kl0,
             kh0,
-            (s_root, root_lb),
+            (s_start, root_lb),
             (k, fk),
             lambda kl, kh, s: self._relax(W, kl, kh, self.relaxation, s, deadline),
             evaluate,
