@@ -44,9 +44,19 @@ def _belief(sc, scale=0.3):
     return Belief(np.array(sc.x0, dtype=float), scale * np.eye(4))
 
 
-def _hard_program(sc):
-    """A program whose exact search needs a few dozen nodes (39 here)."""
-    return CoupledSensing(sc, 8, integer="exact", node_limit=5000, time_limit_s=600)
+def _hard_program(sc, envelope=False):
+    """A program whose exact search needs a few dozen nodes (39 here, on the paper scenario
+    from ``0.3 I``, without the integer envelope; with it, 6 there: see HARD)."""
+    return CoupledSensing(
+        sc, 8, integer="exact", node_limit=5000, time_limit_s=600, envelope=envelope
+    )
+
+
+# (scenario, W, envelope) of exact searches that need a few dozen nodes
+HARD = [
+    (lambda: so.Scenario.paper(), 0.3 * np.eye(4), False),
+    (lambda: so.load_scenario("paper", alpha=1e-2), np.eye(4), True),  # 40 nodes
+]
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -104,16 +114,18 @@ def manual(monkeypatch):
     return c
 
 
+@pytest.mark.parametrize("hard", HARD, ids=["continuous", "envelope"])
 @pytest.mark.parametrize("stop_after", [1, 3, 10])
 def test_the_search_returns_its_incumbent_and_a_certificate_at_the_deadline(
-    manual, monkeypatch, stop_after
+    manual, monkeypatch, stop_after, hard
 ):
-    sc = so.Scenario.paper()
-    prog = _hard_program(sc)
-    W = 0.3 * np.eye(4)
+    make, W, envelope = hard
+    sc = make()
+    prog = _hard_program(sc, envelope)
     full = prog.solve(W)
     assert full.status == "optimal" and full.nodes > 10 + 1
-    # the deadline passes during the relaxation of node `stop_after` (the root is node 0)
+    # the deadline passes during the relaxation of child node `stop_after` + 1 (the root
+    # relaxes outside `_relax`)
     relax, calls = prog._relax, []
 
     def counted(*args):

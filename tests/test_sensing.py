@@ -406,9 +406,27 @@ def test_a_fixed_point_of_the_envelope_certifies_its_schedule():
         k_ref, f_ref = brute_force(sc, W, N)
         tol = 1e-9 * max(1.0, abs(f_ref))
         assert env.bound <= f_ref + tol
-        if env.integral:
+        if env.found == "fixed-point":
             fixed += 1
             k = np.sqrt(env.s)
             np.testing.assert_allclose(env.bound, ref_cost(sc, W, k, gammas), rtol=1e-10)
             np.testing.assert_allclose(env.bound, f_ref, rtol=1e-9)
     assert fixed >= 1
+
+
+def test_the_envelope_stops_at_the_cutoff_and_reports_its_start_otherwise():
+    from scc_opt.planning.sensing.envelope import envelope_bound, integer_bound
+
+    sc = load_scenario("paper", K=8, alpha=1e-2)
+    N = 3
+    cs = CoupledSensing(sc, N, integer="exact")
+    obj = cs.objective_model
+    W = spd(np.random.default_rng(3))
+    kl, kh = np.ones(N), np.full(N, 8.0)
+    s = np.full(N, 10.3)
+    b0, _ = integer_bound(obj, W, s, kl, kh)
+    env = envelope_bound(obj, W, s, kl, kh, 1e-12, cutoff=b0 - 1.0)
+    assert env.found == "cutoff" and env.bound == b0
+    np.testing.assert_array_equal(env.s, s)
+    one = envelope_bound(obj, W, s, kl, kh, 1e-12, iters=1)
+    assert one.found in ("start", "fixed-point") and one.bound == b0

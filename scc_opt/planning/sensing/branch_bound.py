@@ -65,6 +65,7 @@ def branch_and_bound(
     branch_score=None,
     branch_split=None,
     deadline: float | None = None,
+    cutoff: bool = False,
 ) -> BranchAndBoundResult:
     """Search from the root ``(s_root, bound_root)`` and ``incumbent = (k, f)``.
     ``branch_score(s, kl, kh) -> (n,)``, if given, replaces the most-fractional rule: the
@@ -72,7 +73,9 @@ def branch_and_bound(
     point or None``, if given and not None, splits coordinate ``j`` into ``[kl_j, point]``
     and ``[point + 1, kh_j]`` instead. ``deadline``, if given, stops the search (status
     ``"deadline"``) once :func:`~scc_opt.core.clock.now` reaches it, checked before every
-    node as the limits are."""
+    node as the limits are. With ``cutoff``, ``relax`` is called as ``relax(kl, kh, s,
+    cutoff)``: a node whose bound reaches ``cutoff`` (the incumbent less the tolerance) is
+    pruned, so the relaxation may stop there with any certified bound at least that."""
 
     def tol_abs(inc):
         return tol * max(1.0, abs(inc))
@@ -134,7 +137,10 @@ def branch_and_bound(
                 else:
                     pruned_lb = min(pruned_lb, fc)
                 continue
-            cs, clb, _, dt = relax(ckl, ckh, s)
+            if cutoff:
+                cs, clb, _, dt = relax(ckl, ckh, s, best_f - tol_abs(best_f))
+            else:
+                cs, clb, _, dt = relax(ckl, ckh, s)
             nodes += 1
             solve_time += dt
             if not math.isfinite(clb):

@@ -43,12 +43,15 @@ __all__ = ["EnvelopeBound", "integer_bound", "envelope_bound"]
 
 class EnvelopeBound(NamedTuple):
     """``bound``: the best ``B`` found; ``s`` (N,): the point to branch on (see
-    :func:`envelope_bound`); ``integral``: ``s`` is the square of an integer schedule at
-    which ``B = f`` (the node is solved)."""
+    :func:`envelope_bound`); ``found``: how that point was found, ``"fixed-point"`` (``s``
+    is the square of an integer schedule at which ``B = f``: the node is solved),
+    ``"chords"`` (the minimum of ``c`` plus the chords between alternating minimisers),
+    ``"cutoff"`` (the bound reached the caller's cutoff there) or ``"start"`` (none of
+    these: ``s`` is the start)."""
 
     bound: float
     s: np.ndarray
-    integral: bool
+    found: str
 
 
 def integer_bound(obj: CovarianceObjective, W, s, kl, kh):
@@ -74,13 +77,23 @@ def integer_bound(obj: CovarianceObjective, W, s, kl, kh):
 
 
 def envelope_bound(
-    obj: CovarianceObjective, W, s, kl, kh, rtol: float, iters: int = 6, deadline=None
+    obj: CovarianceObjective,
+    W,
+    s,
+    kl,
+    kh,
+    rtol: float,
+    iters: int = 4,
+    deadline=None,
+    cutoff: float = math.inf,
 ) -> EnvelopeBound:
     """The best :func:`integer_bound` over the points the module docstring lists, starting
     at ``s`` (N,) clipped to ``[kl^2, kh^2]``; at most ``iters`` fixed-point steps, none
     after the ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time). Every value
     returned is a certified lower bound of the node's integer minimum. The point returned
-    is the fixed point, else the minimum of ``c`` plus the chords, else ``s``."""
+    is the fixed point, else the minimum of ``c`` plus the chords, else ``s``. Once a bound
+    reaches ``cutoff`` (a node the search prunes there), it is returned at once (found
+    ``"cutoff"``, the point where it was reached)."""
     lo, hi = kl**2, kh**2
     s0 = np.clip(np.asarray(s, dtype=float), lo, hi)
     best, x = -math.inf, s0
@@ -88,19 +101,23 @@ def envelope_bound(
     for _ in range(iters):
         b, kstar = integer_bound(obj, W, x, kl, kh)
         best = max(best, b)
+        if best >= cutoff:
+            return EnvelopeBound(best, x, "cutoff")
         if np.array_equal(kstar**2, x):
-            return EnvelopeBound(best, x, True)  # a fixed point: B = f(x) here
+            return EnvelopeBound(best, x, "fixed-point")  # B = f(x) here
         ks.append(kstar)
         x = kstar**2
+        if len(ks) >= 3 and np.array_equal(ks[-1], ks[-3]):
+            break  # a 2-cycle: it would only repeat
         if clock.passed(deadline):
-            return EnvelopeBound(best, s0, False)
+            return EnvelopeBound(best, s0, "start")
     if len(ks) < 2:
-        return EnvelopeBound(best, s0, False)
+        return EnvelopeBound(best, s0, "start")
     # the minimisers alternate: the envelope's minimum lies between the last two; on those
     # one-step intervals the envelope is the chord, and c + chords is smooth there
     plo, phi = np.minimum(ks[-1], ks[-2]), np.maximum(ks[-1], ks[-2])
     if np.any(phi - plo > 1):
-        return EnvelopeBound(best, s0, False)
+        return EnvelopeBound(best, s0, "start")
     sp = newton_box(obj, W, x, plo**2, phi**2, rtol, sep=obj.chords(plo, phi), deadline=deadline)[0]
     best = max(best, integer_bound(obj, W, sp, kl, kh)[0])
-    return EnvelopeBound(best, sp, False)
+    return EnvelopeBound(best, sp, "chords")

@@ -182,6 +182,10 @@ class CoupledSensing:
         self._default_model = self.objective_model
         # relative certificate gap at which the Newton relaxation stops
         self._inner_rtol = max(1e-12, min(1e-9, 1e-2 * self.tol))
+        # the envelope's chord step: its bound holds at any point; a Newton gap of the
+        # search's tolerance loses at most that much of a node's bound, so a node within
+        # the tolerance of the cutoff may stay open (one more node), never a wrong answer
+        self._envelope_rtol = max(self._inner_rtol, self.tol)
         self.fallbacks = 0
         #: ``s`` (N,) the next :meth:`solve`'s root relaxation starts from (then cleared),
         #: or None for ``beta / alpha``: a caller that solves along a slowly changing
@@ -297,9 +301,30 @@ class CoupledSensing:
             return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep)
         return newton_relax(obj, W, kl, kh, self._inner_rtol, self.budget, s0, sep, deadline)
 
-    def _relax(self, W, kl, kh, backend, s0, deadline=None):
+    def _relax(self, W, kl, kh, backend, s0, deadline=None, cutoff=math.inf):
+        if s0 is not None and self._envelope_first:
+            # a child node, from its parent's point: the envelope alone, unless it finds
+            # neither its minimum nor the cutoff (design.md, "Branch and bound: the integer
+            # envelope")
+            t0 = time.perf_counter()
+            env = envelope_bound(
+                self.objective_model,
+                W,
+                s0,
+                kl,
+                kh,
+                self._envelope_rtol,
+                deadline=deadline,
+                cutoff=cutoff,
+            )
+            if env.found != "start":
+                return Relaxation(env.s, env.bound, "optimal", time.perf_counter() - t0)
         r = self._relax_continuous(W, kl, kh, backend, s0, deadline)
         return self._tighten(W, kl, kh, r, deadline)
+
+    @property
+    def _envelope_first(self) -> bool:
+        return self.envelope and self.integer == "exact" and self.budget is None
 
     def _tighten(self, W, kl, kh, r: Relaxation, deadline=None) -> Relaxation:
         """The node's relaxation ``r`` with the integer envelope's bound (``integer =
@@ -311,7 +336,7 @@ class CoupledSensing:
             return r
         t0 = time.perf_counter()
         env = envelope_bound(
-            self.objective_model, W, r.s, kl, kh, self._inner_rtol, deadline=deadline
+            self.objective_model, W, r.s, kl, kh, self._envelope_rtol, deadline=deadline
         )
         dt = r.solve_time_s + time.perf_counter() - t0
         s = r.s if self.budget is not None else env.s
@@ -436,7 +461,7 @@ class CoupledSensing:
             kh0,
             (s_start, root_lb),
             (k, fk),
-            lambda kl, kh, s: self._relax(W, kl, kh, self.relaxation, s, deadline),
+            lambda kl, kh, s, cut: self._relax(W, kl, kh, self.relaxation, s, deadline, cut),
             evaluate,
             repair,
             self.coupling,
@@ -447,5 +472,6 @@ class CoupledSensing:
             three_way=self.chords,
             solve_time=solve_time,
             deadline=deadline,
+            cutoff=True,
         )
         return result(bb.k, bb.objective, bb.bound, bb.status, bb.nodes, bb.solve_time_s)
