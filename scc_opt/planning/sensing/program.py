@@ -108,8 +108,10 @@ class CoupledSensing:
         Chord-strengthened relaxations on one-step intervals.
     envelope : bool
         With ``integer = "exact"``, every node's bound is also the integer envelope's
-        (:func:`~.envelope.envelope_bound`), which knows that ``k`` is an integer; off, the
-        search is the one before it (for comparisons).
+        (:func:`~.envelope.envelope_bound`), which knows that ``k`` is an integer; a child
+        node runs the envelope alone where it finds its minimum or the search's cutoff
+        (design.md, "Branch and bound: the integer envelope"). Off, the search is the one
+        without it (for comparisons).
     info_coeff : float or array_like of shape (N,), optional
         ``a_tau`` (default: the model's constant).
     **overrides
