@@ -430,3 +430,31 @@ def test_the_envelope_stops_at_the_cutoff_and_reports_its_start_otherwise():
     np.testing.assert_array_equal(env.s, s)
     one = envelope_bound(obj, W, s, kl, kh, 1e-12, iters=1)
     assert one.found in ("start", "fixed-point") and one.bound == b0
+
+
+@pytest.mark.parametrize("bad", [-np.inf, np.nan])
+def test_an_envelope_without_a_finite_bound_leaves_the_search_to_the_relaxation(monkeypatch, bad):
+    # a node whose envelope gives no finite bound is neither dropped (an infinite bound
+    # marks an infeasible node) nor bounded by it: the continuous relaxation decides
+    from scc_opt.planning.sensing import program
+    from scc_opt.planning.sensing.envelope import EnvelopeBound
+
+    def broken(obj, W, s, kl, kh, rtol, **kw):
+        return EnvelopeBound(bad, np.clip(np.asarray(s, float), kl**2, kh**2), "fixed-point")
+
+    monkeypatch.setattr(program, "envelope_bound", broken)
+    rng = np.random.default_rng(17)
+    sc = load_scenario("paper", K=8, alpha=1e-1)
+    cs = CoupledSensing(sc, 2, integer="exact", sensing_tol=1e-11)
+    W = spd(rng)
+    kl, kh = np.array([1.0, 2.0]), np.array([5.0, 8.0])
+    node = cs._relax(W, kl, kh, "riccati", np.array([4.0, 9.0]), cutoff=np.inf)
+    plain = cs.relax(W, kl, kh)
+    assert np.isfinite(node.bound)
+    np.testing.assert_allclose(node.bound, plain.bound, rtol=1e-12)
+    for W in (spd(rng), spd(rng, 1e-3, 1e-2)):
+        _, f_ref = brute_force(sc, W, 2)
+        res = cs.solve(W)
+        assert res.status == "optimal" and np.isfinite(res.bound)
+        np.testing.assert_allclose(res.objective, f_ref, rtol=1e-9, atol=1e-12)
+        assert res.bound <= res.objective + 1e-9 * abs(res.objective)

@@ -73,7 +73,8 @@ def integer_bound(obj: CovarianceObjective, W, s, kl, kh):
     vals = gc[None, :] * ks**2 + obj.J(np.broadcast_to(ks**2, (ks.size, obj.N)))
     vals = np.where((ks >= kl[None, :]) & (ks <= kh[None, :]), vals, np.inf)
     j = np.argmin(vals, axis=0)
-    return c - float(gc @ s) + float(vals[j, np.arange(obj.N)].sum()), ks[j, 0]
+    kstar = np.clip(ks[j, 0], kl, kh)  # in the node even where a NaN took the argmin
+    return c - float(gc @ s) + float(vals[j, np.arange(obj.N)].sum()), kstar
 
 
 def envelope_bound(

@@ -319,7 +319,7 @@ class CoupledSensing:
                 deadline=deadline,
                 cutoff=cutoff,
             )
-            if env.found != "start":
+            if env.found != "start" and math.isfinite(env.bound):  # -inf: no bound here
                 return Relaxation(env.s, env.bound, "optimal", time.perf_counter() - t0)
         r = self._relax_continuous(W, kl, kh, backend, s0, deadline)
         return self._tighten(W, kl, kh, r, deadline)
@@ -341,6 +341,8 @@ class CoupledSensing:
             self.objective_model, W, r.s, kl, kh, self._envelope_rtol, deadline=deadline
         )
         dt = r.solve_time_s + time.perf_counter() - t0
+        if not math.isfinite(env.bound):  # no bound from the envelope here (say, NaN)
+            return Relaxation(r.s, r.bound, r.status, dt)
         s = r.s if self.budget is not None else env.s
         return Relaxation(s, max(r.bound, env.bound), r.status, dt)
 
