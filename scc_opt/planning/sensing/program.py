@@ -325,16 +325,18 @@ class CoupledSensing:
         return self._tighten(W, kl, kh, r, deadline)
 
     @property
+    def _uses_envelope(self) -> bool:
+        return self.envelope and self.integer == "exact"
+
+    @property
     def _envelope_first(self) -> bool:
-        return self.envelope and self.integer == "exact" and self.budget is None
+        return self._uses_envelope and self.budget is None
 
     def _tighten(self, W, kl, kh, r: Relaxation, deadline=None) -> Relaxation:
         """The node's relaxation ``r`` with the integer envelope's bound (``integer =
         "exact"``; design.md, "Branch and bound: the integer envelope") and its point to
         branch on (without a budget: the envelope ignores the budget row)."""
-        if not (self.envelope and self.integer == "exact" and math.isfinite(r.bound)):
-            return r
-        if clock.passed(deadline):
+        if not (self._uses_envelope and math.isfinite(r.bound)) or clock.passed(deadline):
             return r
         t0 = time.perf_counter()
         env = envelope_bound(
