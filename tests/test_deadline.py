@@ -15,6 +15,7 @@ from scc_opt.planning.fleet.planners import FleetCoupledOptions
 from scc_opt.planning.joint import JointOptions
 from scc_opt.planning.sensing.options import SensingOptions
 from scc_opt.planning.sensing.program import CoupledSensing
+from scc_opt.planning.sensing.rounding import local_search
 from scc_opt.simulation.fleet import simulate_fleet
 from scc_opt.simulation.single import simulate
 
@@ -137,9 +138,9 @@ def test_the_search_returns_its_incumbent_and_a_certificate_at_the_deadline(
     monkeypatch.setattr(prog, "_relax", counted)
     res = prog.solve(W, deadline=1.0)
     assert res.status == "deadline"
-    # the expansion under way finishes (its siblings' relaxations stop at their first
-    # Newton iteration), then no node is expanded
-    assert stop_after + 1 <= len(calls) <= stop_after + 3
+    # the relaxation under way finishes; its unrelaxed siblings keep their parent's bound
+    # and no node is expanded
+    assert len(calls) == stop_after + 1
     assert res.bound <= full.objective + 1e-9 * abs(full.objective)  # certified lower bound
     assert res.bound <= res.objective and res.gap == res.objective - res.bound >= 0
     assert res.objective >= full.objective - 1e-9 * abs(full.objective)
@@ -235,6 +236,44 @@ def test_joint_planner_stops_the_scp_at_the_deadline(manual, monkeypatch):
     start = p.plan(belief, 0)
     assert start.status == "deadline" and start.info["scp_iterations"] == 0
     assert start.objective == start.info["scp_objective"][0]
+
+
+def test_joint_planner_shrinks_no_trust_region_past_the_deadline(manual, monkeypatch):
+    sc = so.Scenario.paper().replace(**PATH_LOSS)
+    p = so.load_planner("joint-n10", sc, deadline_ms=1000)
+    qp, calls = p._qp, []
+
+    def rejected_late(*args):  # the first step is refused, and the deadline passes
+        calls.append(1)
+        manual.t = 10.0
+        return None if len(calls) == 1 else qp(*args)
+
+    monkeypatch.setattr(p, "_qp", rejected_late)
+    plan = p.plan(_belief(sc), 0)
+    assert len(calls) == 1  # no smaller trust region tried
+    assert plan.status == "deadline" and plan.info["scp_status"] == "deadline"
+    hist = plan.info["scp_objective"]
+    assert len(hist) == 2 and hist[1] == hist[0] == plan.objective  # the start, kept
+    assert np.all(np.isfinite(plan.u_sequence))
+
+
+def test_the_local_search_starts_no_round_past_the_deadline(manual):
+    target = np.array([5, 9, 2, 7])
+
+    def evaluate(K):  # a separable convex cost: the search walks to `target`
+        return ((np.atleast_2d(K) - target) ** 2).sum(axis=1).astype(float)
+
+    k0 = np.array([1, 1, 1, 1])
+    f0 = float(evaluate(k0)[0])
+    k, f = local_search(evaluate, k0, f0, 1, 10, None)
+    np.testing.assert_array_equal(k, target)
+    assert f == 0.0
+    manual.t = 5.0
+    k, f = local_search(evaluate, k0, f0, 1, 10, None, deadline=5.0)  # reached: no round
+    np.testing.assert_array_equal(k, k0)
+    assert f == f0
+    k, f = local_search(evaluate, k0, f0, 1, 10, None, deadline=6.0)  # not reached
+    np.testing.assert_array_equal(k, target)
 
 
 def test_joint_planner_falls_back_before_the_start(counting):

@@ -383,8 +383,9 @@ class JointPlanner(QPPlanner):
         condensed CE QP (constraints included); ``fresh`` if ``k0`` is the sensing block's
         answer at ``U0`` already (its first solve is then skipped); ``max_iter`` default
         ``scp_max_iter``. ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time),
-        checked before every iteration and passed to the sensing block, stops the SCP at the
-        last accepted iterate (status ``"deadline"``)."""
+        checked before every iteration, every trust-region shrink and the sensing block, and
+        passed to the sensing block, stops the SCP at the last accepted iterate (status
+        ``"deadline"``)."""
         o = self.options
         U, k = np.array(U0, dtype=float), np.asarray(k0, dtype=int).copy()
         F, f = self.exact_objective(m, W, data, U, k)
@@ -406,10 +407,14 @@ class JointPlanner(QPPlanner):
                     Mc = self.curvature(m, W, U, k)
                 if Mc is not None and not np.all(np.isfinite(Mc)):
                     Mc = None  # the linear model, as without the option
+            late = False
             if np.all(np.isfinite(c)):
                 u = U.ravel()
                 model0 = u @ data.H @ u + (2.0 * data.f + c) @ u
-                for _ in range(MAX_SHRINKS + 1):
+                for shrink in range(MAX_SHRINKS + 1):
+                    if shrink and clock.passed(deadline):
+                        late = True  # no time for a smaller trust region: U stays
+                        break
                     Uc = self._qp(data, c, U, delta, Mc)
                     nqp += 1
                     if Uc is None:
@@ -430,6 +435,10 @@ class JointPlanner(QPPlanner):
                         break
                     delta *= 0.25
             # sensing block (skipped while k is already the program's answer at this U)
+            if late or (not fresh and clock.passed(deadline)):
+                hist.append(F)  # the control block's iterate, k kept: a valid one
+                status = "deadline"
+                break
             if not fresh:
                 mu, _ = self._channel(m, U)
                 if o.scp_warm_start:  # the relaxation starts from the current schedule

@@ -73,7 +73,8 @@ def branch_and_bound(
     point or None``, if given and not None, splits coordinate ``j`` into ``[kl_j, point]``
     and ``[point + 1, kh_j]`` instead. ``deadline``, if given, stops the search (status
     ``"deadline"``) once :func:`~scc_opt.core.clock.now` reaches it, checked before every
-    node as the limits are. With ``cutoff``, ``relax`` is called as ``relax(kl, kh, s,
+    node as the limits are; children of a node whose expansion meets the deadline are kept
+    unrelaxed with their parent's bound. With ``cutoff``, ``relax`` is called as ``relax(kl, kh, s,
     cutoff)``: a node whose bound reaches ``cutoff`` (the incumbent less the tolerance) is
     pruned, so the relaxation may stop there with any certified bound at least that."""
 
@@ -136,6 +137,12 @@ def branch_and_bound(
                     best_k, best_f = kk, fc
                 else:
                     pruned_lb = min(pruned_lb, fc)
+                continue
+            if clock.passed(deadline):
+                # no time to relax it: the child keeps its parent's bound (a valid one, the
+                # child's set lies in the parent's), so the certificate stands
+                counter += 1
+                heapq.heappush(heap, (lb, counter, ckl, ckh, s))
                 continue
             if cutoff:
                 cs, clb, _, dt = relax(ckl, ckh, s, best_f - tol_abs(best_f))

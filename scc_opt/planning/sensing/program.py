@@ -457,7 +457,9 @@ class CoupledSensing:
 
         k = repair(s_start, kl0, kh0)
         fk = float(evaluate(k[None, :])[0])
-        k, fk = local_search(evaluate, k, fk, self.k_min, self.k_max, self.coupling)
+        k, fk = local_search(
+            evaluate, k, fk, self.k_min, self.k_max, self.coupling, deadline=deadline
+        )
         if self.integer == "round":
             status = "optimal" if root_status == "optimal" else root_status
             return result(k, fk, min(root_lb, fk), status, 1, solve_time)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...core import clock
 from .coupling import Coupling
 
 __all__ = ["round_repair", "local_search"]
@@ -31,8 +32,13 @@ def round_repair(evaluate, s, kl, kh, coupling: Coupling | None):
         k = cand[int(np.argmin(evaluate(cand)))]
 
 
-def local_search(evaluate, k, fk, k_min, k_max, coupling: Coupling | None, max_rounds=200):
-    """Best-improvement search over ``+-1`` moves and (with coupling) pair swaps."""
+def local_search(
+    evaluate, k, fk, k_min, k_max, coupling: Coupling | None, max_rounds=200, deadline=None
+):
+    """Best-improvement search over ``+-1`` moves and (with coupling) pair swaps; no round
+    starts once the ``deadline`` (an absolute :func:`~scc_opt.core.clock.now` time) has
+    passed, so a plan at its deadline keeps the schedule it has (design.md, "Statuses and
+    fallback")."""
     N = k.size
     eye = np.eye(N, dtype=int)
     moves = np.vstack([eye, -eye])
@@ -40,6 +46,8 @@ def local_search(evaluate, k, fk, k_min, k_max, coupling: Coupling | None, max_r
         i, j = np.where(~np.eye(N, dtype=bool))
         moves = np.vstack([moves, eye[i] - eye[j]])
     for _ in range(max_rounds):
+        if clock.passed(deadline):
+            break
         cand = k[None, :] + moves
         ok = (cand >= k_min).all(1) & (cand <= k_max).all(1)
         if coupling is not None:
