@@ -28,8 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from ...core.errors import ConfigError
-from ...model import NX
 from ..sensing.information import CSTEP
+from ..sensing.kernels import covariance_forward, covariance_gradient
 
 __all__ = ["FleetObjective", "SepTerms"]
 
@@ -73,7 +73,8 @@ class FleetObjective:
         self.N = int(gammas.shape[1])
         self.A = np.array(self.scenarios[0].dynamics.A)
         self.Q = np.stack([np.array(sc.dynamics.Q) for sc in self.scenarios])
-        self.gammas = np.asarray(gammas, dtype=float)
+        self._Q = np.array(self.Q, dtype=float)
+        self.gammas = np.array(gammas, dtype=float)  # a writeable copy, for the kernels
         ms = [sc.sensing.measurement_structure() for sc in self.scenarios]
         C = np.asarray(ms[0].C)
         if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
@@ -81,6 +82,7 @@ class FleetObjective:
         self.ik = int(np.argmax(C[ms[0].k_row]))
         self.jf = int(np.argmax(C[ms[0].fixed_row]))
         self.sigma_f2 = np.array([float(m.fixed_variance) for m in ms])
+        self._f2 = np.repeat(self.sigma_f2[:, None], self.N, axis=1)  # (M, N), for the kernels
         self.alpha = np.array([float(sc.goal.alpha) for sc in self.scenarios])
         self.beta = np.array([float(sc.goal.beta) for sc in self.scenarios])
         self.set_info_coeffs(None)
@@ -119,14 +121,29 @@ class FleetObjective:
         return SepTerms(mask, slope, jl - slope * lo)
 
     # ------------------------------------------------------------------ recursion
+    def _kernel_args(self, Ws, S, skip, u):
+        """The compiled kernels' arguments (:mod:`..sensing.kernels`) for schedules ``S``
+        (U, B, N) of the UAVs ``u``: rows ``U B``, row ``i B + b`` of UAV ``u[i]``; writeable
+        C-contiguous copies of one dtype (complex when ``S`` is), one signature per dtype."""
+        U, B, N = S.shape
+        dt = np.complex128 if np.iscomplexobj(S) else np.float64
+        Sr = np.array(S.reshape(U * B, N), dtype=dt)
+        Wc = np.array(Ws, dtype=dt)
+        uav = np.repeat(np.asarray(u, dtype=np.int64), B)
+        if skip is None:
+            sk = np.zeros(Sr.shape, dtype=np.bool_)
+        else:
+            sk = np.array(skip.reshape(U * B, N), dtype=np.bool_)
+            Sr[sk] = 1.0  # a skipped slot's s is not read; keep it finite
+        return Wc, Sr, uav, sk
+
     def forward(self, Ws, S, skip=None, sep: SepTerms | None = None, uavs=None, keep=False):
         """``f`` (U, B) of schedules ``S`` (U, B, N) (real or complex) of the UAVs ``uavs``
         (default all) from their covariances ``Ws`` (M, 4, 4); ``skip`` (U, B, N) bool or
-        None; with ``keep`` also the list of ``P_tau`` (U B, 4, 4)."""
+        None; with ``keep`` also ``P_tau`` (N, U B, 4, 4) (``[tau]``: (U B, 4, 4)), from the
+        compiled recursion (:func:`..sensing.kernels.covariance_forward`)."""
         u = np.arange(self.M) if uavs is None else np.asarray(uavs)
         U, B, N = S.shape
-        A, AT = self.A, self.A.T
-        ik, jf = self.ik, self.jf
         Ssafe = S if skip is None else np.where(skip, 1.0, S)
         terms = self.J(Ssafe, u)
         if sep is not None:
@@ -134,65 +151,23 @@ class FleetObjective:
             terms = np.where(sm, sep.icpt[u][:, None, :] + sep.slope[u][:, None, :] * Ssafe, terms)
         if skip is not None:
             terms = np.where(skip, 0.0, terms)
-        f = terms.sum(axis=2).reshape(U * B)
-        R = U * B
-        Q = np.repeat(self.Q[u], B, axis=0)  # (R, 4, 4)
-        sf2 = np.repeat(self.sigma_f2[u], B)
-        gam = np.repeat(self.gammas[u], B, axis=0)  # (R, N, 4, 4)
-        rinv = (1.0 / (self.a[u][:, None, :] * Ssafe)).reshape(R, N)
-        sk = None if skip is None else skip.reshape(R, N)
-        P = np.repeat(np.asarray(Ws)[u], B, axis=0).astype(S.dtype)
-        Ps = []
-        for tau in range(N):
-            Mm = A @ P @ AT + Q
-            s11 = Mm[:, ik, ik] + rinv[:, tau]
-            s22 = Mm[:, jf, jf] + sf2
-            s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
-            det = s11 * s22 - s12 * s12
-            Sinv = np.empty((R, 2, 2), dtype=S.dtype)
-            Sinv[:, 0, 0] = s22 / det
-            Sinv[:, 1, 1] = s11 / det
-            Sinv[:, 0, 1] = Sinv[:, 1, 0] = -s12 / det
-            MC = Mm[:, :, [ik, jf]]
-            P = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
-            if sk is not None and sk[:, tau].any():
-                P = np.where(sk[:, tau, None, None], Mm, P)
-            P = 0.5 * (P + P.transpose(0, 2, 1))
-            f = f + (gam[:, tau] * P).sum(axis=(1, 2))
-            if keep:
-                Ps.append(P)
-        return f.reshape(U, B), Ps
+        Wc, Sr, uav, sk = self._kernel_args(Ws, S, skip, u)
+        trace, Ps = covariance_forward(
+            Wc, Sr, uav, self.A, self._Q, self.gammas, self.a, self._f2, sk, self.ik, self.jf, keep
+        )
+        f = terms.sum(axis=2).reshape(U * B) + trace
+        return f.reshape(U, B), (Ps if keep else [])
 
     def fg(self, Ws, S, skip=None, sep=None, uavs=None):
-        """``f`` (U, B) and ``g`` (U, B, N) (``g = 0`` on skipped slots), by reverse mode."""
+        """``f`` (U, B) and ``g`` (U, B, N) (``g = 0`` on skipped slots), by reverse mode
+        (:func:`..sensing.kernels.covariance_gradient`)."""
         u = np.arange(self.M) if uavs is None else np.asarray(uavs)
         U, B, N = S.shape
         f, Ps = self.forward(Ws, S, skip, sep, u, keep=True)
-        A, AT = self.A, self.A.T
-        ik, jf = self.ik, self.jf
-        R = U * B
-        Sf = S.reshape(R, N)
-        a = np.repeat(self.a[u], B, axis=0)  # (R, N)
-        sf2 = np.repeat(self.sigma_f2[u], B)
-        gam = np.repeat(self.gammas[u], B, axis=0)
-        sk = None if skip is None else skip.reshape(R, N)
-        g = np.zeros((R, N), dtype=S.dtype)
-        Pbar = np.zeros((R, NX, NX), dtype=S.dtype)
-        eye = np.eye(NX)
-        for tau in range(N - 1, -1, -1):
-            Pbar = Pbar + gam[:, tau]
-            P = Ps[tau]
-            p1 = P[:, :, ik]
-            g[:, tau] = -a[:, tau] * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
-            if tau == 0:
-                break
-            T = np.broadcast_to(eye, (R, NX, NX)).astype(S.dtype)
-            T[:, :, ik] -= p1 * (a[:, tau] * Sf[:, tau])[:, None]
-            T[:, :, jf] -= P[:, :, jf] / sf2[:, None]
-            if sk is not None and sk[:, tau].any():
-                T = np.where(sk[:, tau, None, None], eye, T)
-            Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
-        g = g.reshape(U, B, N)
+        _, Sr, uav, sk = self._kernel_args(Ws, S, skip, u)
+        g = covariance_gradient(
+            Ps, Sr, uav, self.A, self.gammas, self.a, self._f2, sk, self.ik, self.jf
+        ).reshape(U, B, N)
         Ssafe = S if skip is None else np.where(skip, 1.0, S)
         dJ = self.alpha[u][:, None, None] - self.beta[u][:, None, None] / Ssafe
         if sep is not None:
@@ -476,5 +451,5 @@ class _Rows(FleetObjective):
         idx = np.asarray(idx)
         self.M, self.N = int(idx.size), base.N
         self.A, self.ik, self.jf = base.A, base.ik, base.jf
-        for name in ("Q", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
-            setattr(self, name, getattr(base, name)[idx])
+        for name in ("Q", "_Q", "_f2", "gammas", "sigma_f2", "alpha", "beta", "a", "const"):
+            setattr(self, name, getattr(base, name)[idx])  # fancy indexing: writeable copies

@@ -40,6 +40,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ...model import NX, Scenario
+from .kernels import covariance_forward, covariance_gradient
 
 __all__ = ["CovarianceObjective", "Chords", "MapInformation", "CSTEP"]
 
@@ -107,6 +108,8 @@ class CovarianceObjective:
         self.A = np.array(dyn.A)
         self.Q = np.array(dyn.Q)
         self.gammas = gammas
+        self._gammas1 = np.array(gammas[None], dtype=float)  # for the kernels
+        self._Q1 = np.array(self.Q[None], dtype=float)
         ms = scenario.sensing.measurement_structure()
         C = np.asarray(ms.C)
         if not (np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1)):
@@ -121,6 +124,13 @@ class CovarianceObjective:
         self.beta = float(goal.beta)
         self.epistemic: MapInformation | None = None
         self._set_channel(info_coeff, aoa_variance)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load (or, the first time on a machine, compile) the kernels for real and complex
+        schedules now, so that no plan pays for it."""
+        for dt in (np.float64, np.complex128):
+            self.fg(np.eye(NX), np.ones((1, self.N), dtype=dt))
 
     def _positive(self, v, name):
         if np.ndim(v) == 0:
@@ -140,6 +150,10 @@ class CovarianceObjective:
         f2 = self._nominal_f2 if aoa_variance is None else aoa_variance
         self.sigma_f2 = self._positive(f2, "aoa_variance")
         self.const = self.scenario.sensing_cost_s_const(self.a, self.sigma_f2)
+        # the compiled kernels' per-UAV arrays, for one UAV (:mod:`.kernels`)
+        # (copies: a read-only array would be another signature to compile)
+        self._a1 = np.array(np.broadcast_to(self.a, (1, self.N)), dtype=float)
+        self._f21 = np.array(np.broadcast_to(self.sigma_f2, (1, self.N)), dtype=float)
         D = np.zeros((NX, NX))
         D[self.jf, self.jf] = 1.0
         self.D_unit = D  # e_j e_j' of the fixed measurement
@@ -195,67 +209,45 @@ class CovarianceObjective:
         return Chords(mask, slope, jl - slope * lo)
 
     # ------------------------------------------------------------------ recursion
+    def _kernel_args(self, W, S):
+        """``W`` as (1, 4, 4) and ``S`` (M, N) C-contiguous of one dtype (complex when ``S``
+        is), every row UAV 0, no skips: the arguments of the compiled kernels
+        (:mod:`.kernels`)."""
+        dt = np.complex128 if np.iscomplexobj(S) else np.float64
+        Sc = np.array(S, dtype=dt)  # a writeable copy: one signature per dtype
+        M = Sc.shape[0]
+        Wc = np.array(np.reshape(W, (1, NX, NX)), dtype=dt)
+        return Wc, Sc, np.zeros(M, dtype=np.int64), np.zeros(Sc.shape, dtype=np.bool_)
+
     def forward(self, W, S, keep=False, sep: Chords | None = None):
         """Batched Kalman recursion; ``S`` (M, N) real or complex -> ``f`` (M,) and, with
-        ``keep``, the list of ``P_tau`` (M, 4, 4).
+        ``keep``, ``P_tau`` (N, M, 4, 4) (indexed ``[tau]``: (M, 4, 4)).
 
-        Gain form, 2x2 innovation inverse in closed form.
+        Gain form, 2x2 innovation inverse in closed form (compiled:
+        :func:`.kernels.covariance_forward`).
         """
-        A, AT, Q = self.A, self.A.T, self.Q
-        ik, jf = self.ik, self.jf
-        M = S.shape[0]
-        P = np.broadcast_to(W, (M, NX, NX)).astype(S.dtype)
-        f = self.sep_terms(S, sep).sum(axis=1)
-        Ps = []
-        rinv = 1.0 / (self.a * S)  # R_kk(s) = 1 / (a s)
-        f2 = self.sigma_f2
-        f2_const = np.ndim(f2) == 0
-        idx = [ik, jf]
-        for tau in range(self.N):
-            Mm = A @ P @ AT + Q  # M_tau = A P A' + Q
-            s11 = Mm[:, ik, ik] + rinv[:, tau]
-            s22 = Mm[:, jf, jf] + (f2 if f2_const else f2[tau])
-            s12 = 0.5 * (Mm[:, ik, jf] + Mm[:, jf, ik])
-            det = s11 * s22 - s12 * s12
-            Sinv = np.empty((M, 2, 2), dtype=S.dtype)  # (C M C' + R)^-1
-            Sinv[:, 0, 0] = s22 / det
-            Sinv[:, 1, 1] = s11 / det
-            Sinv[:, 0, 1] = Sinv[:, 1, 0] = -s12 / det
-            MC = Mm[:, :, :2] if idx == [0, 1] else Mm[:, :, idx]  # M C'
-            P = Mm - MC @ Sinv @ MC.transpose(0, 2, 1)
-            P = 0.5 * (P + P.transpose(0, 2, 1))
-            f = f + (self.gammas[tau] * P).sum(axis=(1, 2))  # + tr(Gamma_tau P_tau)
-            if keep:
-                Ps.append(P)
+        Wc, Sc, uav, skip = self._kernel_args(W, S)
+        trace, Ps = covariance_forward(
+            Wc, Sc, uav, self.A, self._Q1, self._gammas1, self._a1, self._f21, skip,
+            self.ik, self.jf, keep,
+        )  # fmt: skip
+        f = self.sep_terms(S, sep).sum(axis=1) + trace  # + sum_tau tr(Gamma_tau P_tau)
         if self.epistemic is not None and self.epistemic.weight:
             f = f - 2.0 * self.epistemic.weight * self.epistemic.gain(S)[0]
-        return f, Ps
+        return f, (Ps if keep else [])
 
     def fg(self, W, S, sep: Chords | None = None):
         """Batched objective and gradient: ``S`` (M, N) -> ``f`` (M,), ``g`` (M, N).
 
         Uses ``dP_tau = T_tau dM_tau T_tau^T - a_tau P_tau e_k e_k^T P_tau ds_tau`` with
-        ``T_tau = P_tau M_tau^{-1} = I - P_tau C^T R^{-1} C``.
+        ``T_tau = P_tau M_tau^{-1} = I - P_tau C^T R^{-1} C`` (compiled:
+        :func:`.kernels.covariance_gradient`).
         """
         f, Ps = self.forward(W, S, keep=True, sep=sep)
-        A, AT = self.A, self.A.T
-        ik, jf = self.ik, self.jf
-        M = S.shape[0]
-        g = np.empty_like(S)
-        Pbar = np.zeros((M, NX, NX), dtype=S.dtype)
-        eye = np.eye(NX)
-        for tau in range(self.N - 1, -1, -1):
-            a = self.a_at(tau)
-            Pbar = Pbar + self.gammas[tau]
-            P = Ps[tau]
-            p1 = P[:, :, ik]
-            g[:, tau] = -a * (p1 * (Pbar @ p1[:, :, None])[:, :, 0]).sum(axis=1)
-            if tau == 0:
-                break
-            T = np.broadcast_to(eye, (M, NX, NX)).astype(S.dtype)
-            T[:, :, ik] -= p1 * (a * S[:, tau])[:, None]
-            T[:, :, jf] -= P[:, :, jf] / self.f2_at(tau)
-            Pbar = AT @ (T.transpose(0, 2, 1) @ Pbar @ T) @ A
+        _, Sc, uav, skip = self._kernel_args(W, S)
+        g = covariance_gradient(
+            Ps, Sc, uav, self.A, self._gammas1, self._a1, self._f21, skip, self.ik, self.jf
+        )
         dJ = self.alpha - self.beta / S  # J'(s)
         if sep is None:
             g += dJ
