@@ -206,18 +206,43 @@ class JointPlanner(QPPlanner):
         sens = scenario.sensing
         self._grad_scale = sens.nominal_info_coeff / sens.snr  # grad a = a0 grad gamma / gamma0
         self._prev = None  # the last plan's (U, k), for scp_warm_start
+        self._memo_store = {}  # channel evaluations within one plan (_memo)
 
     # ------------------------------------------------------------------ exact objective
+    def _memo(self, kind, key_arrays, compute):
+        """``compute()``, remembered within a plan: the SCP evaluates the channel at the same
+        ``U`` in its objective, its sensing block and the next control block (keys: the
+        arrays' bytes and the scenario, whose map a learning base station replaces between
+        plans; cleared at every plan). Callers do not modify what it returns."""
+        key = (kind, id(self.scenario)) + tuple(np.asarray(x).tobytes() for x in key_arrays)
+        hit = self._memo_store.get(key)
+        if hit is None:
+            hit = self._memo_store[key] = compute()
+        return hit
+
     def _channel(self, m, U):
-        mu = planned_means(self.control.problem.maps, m, U)
-        return mu, np.asarray(self.scenario.sensing.info_coeff(mu), dtype=float)
+        def compute():
+            mu = planned_means(self.control.problem.maps, m, U)
+            return mu, np.asarray(self.scenario.sensing.info_coeff(mu), dtype=float)
+
+        return self._memo("channel", (m, U), compute)
+
+    def _snr_grad(self, mu):
+        return self._memo("snr_grad", (mu,), lambda: self.scenario.sensing.snr_grad(mu))
+
+    def _channel_model(self, a):
+        """The sensing objective with the channel ``a`` (N,), without the epistemic term
+        (what ``with_channel`` copies is the same for every model of the plan but that
+        term, so it is remembered per ``a``)."""
+        return self._memo(
+            "model", (a,), lambda: self.program.objective_model.with_channel(a).with_epistemic(None)
+        )
 
     def _model(self, mu, a):
         """The sensing objective along ``mu`` (N, 4): ``a(mu)`` and, if epistemic, the
         information gain about the map at ``mu``'s positions (design.md, "Channel-map
         learning")."""
-        model = self.program.objective_model.with_channel(a)
-        return model.with_epistemic(self.rule.map_information(mu))
+        return self._channel_model(a).with_epistemic(self.rule.map_information(mu))
 
     def exact_objective(self, m, W, data, U, k) -> tuple[float, float]:
         """``(F, f)``: the exact joint objective at ``U`` (N, 2), ``k`` (N,) and its sensing
@@ -252,10 +277,10 @@ class JointPlanner(QPPlanner):
         docstring)."""
         mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program.objective_model.with_channel(a)  # the a-part: no epistemic term
-        _, g = model.with_epistemic(None).fg(W, s[None, :])
+        model = self._channel_model(a)  # the a-part: no epistemic term
+        _, g = model.fg(W, s[None, :])
         dfda = s / a * (g[0] - model.alpha)  # (N,)
-        grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
+        grad_a = self._grad_scale * self._snr_grad(mu)  # (N, 4)
         d = dfda[:, None] * grad_a
         epi = self._epistemic_grad(mu, k)
         if epi is not None:
@@ -267,11 +292,11 @@ class JointPlanner(QPPlanner):
         gradient and Hessian in ``s`` (the ``a``-part of ``f``; module docstring)."""
         mu, a = self._channel(m, U)
         s = np.asarray(k, dtype=float) ** 2
-        model = self.program.objective_model.with_channel(a).with_epistemic(None)
+        model = self._channel_model(a)
         N = s.size
         _, g, Hs = model.fgh(W, s, np.arange(N))
         dfda = s / a * (g - model.alpha)  # (N,)
-        grad_a = self._grad_scale * self.scenario.sensing.snr_grad(mu)  # (N, 4)
+        grad_a = self._grad_scale * self._snr_grad(mu)  # (N, 4)
         Ja = np.einsum("ti,tij->tj", grad_a, self.cq.G.reshape(N, grad_a.shape[1], -1))
         B = (s / a)[:, None] * Ja  # (N, 2N)
         Mc = B.T @ Hs @ B
@@ -333,6 +358,7 @@ class JointPlanner(QPPlanner):
     def reset(self, rng=None):
         super().reset(rng)
         self._prev = None
+        self._memo_store = {}
 
     def _shifted_start(self):
         """The previous plan shifted by one step, ``(U, k)``, or None (the first step, a
@@ -466,6 +492,7 @@ class JointPlanner(QPPlanner):
         step = self.check_inputs(belief, step)
         o = self.options
         t0 = time.perf_counter()
+        self._memo_store = {}
         deadline = self.budget.start()  # deadline_ms less the reserve for what follows
         m, W = belief.mean, belief.cov
         u_prev = self.control.u_prev.copy()
