@@ -316,12 +316,17 @@ class JointPlanner(QPPlanner):
         sens = self.scenario.sensing
         N = s.size
         Ha = np.zeros((N, NX_POS, NX_POS))  # nabla^2 a in (rho, psi): the channel's arguments
+        hs, pts = [], []
         for i in range(NX_POS):
             h = 1e-5 * (1.0 + np.abs(mu[:, i]))
             e = np.zeros_like(mu)
             e[:, i] = h
-            gp = sens.snr_grad(mu + e)[:, :NX_POS]
-            gm = sens.snr_grad(mu - e)[:, :NX_POS]
+            hs.append(h)
+            pts += [mu + e, mu - e]
+        # one call for the 2 NX_POS shifted trajectories (pointwise: the same values)
+        grads = sens.snr_grad(np.concatenate(pts))[:, :NX_POS].reshape(2 * NX_POS, N, NX_POS)
+        for i, h in enumerate(hs):
+            gp, gm = grads[2 * i], grads[2 * i + 1]
             Ha[:, :, i] = self._grad_scale * (gp - gm) / (2.0 * h[:, None])
         Ha = 0.5 * (Ha + Ha.transpose(0, 2, 1))
         G = self.cq.G.reshape(N, -1, self.cq.G.shape[1])[:, :NX_POS, :]  # (N, 2, 2N)
