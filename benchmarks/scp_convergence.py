@@ -1,7 +1,7 @@
 """Does the joint planner's SCP converge, and at what closed-loop cost and latency?
 (docs/results.md, "Joint planner (SCP)").
 
-For each planner (default ``joint-n10`` and ``joint-n10-newton``) and seed, the closed loop
+For each planner (default ``joint-n10-linear`` and ``joint-n10``) and seed, the closed loop
 runs on the same disturbances (paired); every plan's ``scp_status`` and ``scp_iterations``
 and its wall time are recorded. Reported per planner: the share of steps whose SCP stopped
 on ``scp_tol`` (``converged``), the iterations' median and p95, the plan time's median and
@@ -42,7 +42,7 @@ def _timed(planner, rec):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--planners", nargs="+", default=["joint-n10", "joint-n10-newton"])
+    ap.add_argument("--planners", nargs="+", default=["joint-n10-linear", "joint-n10"])
     ap.add_argument("--scenario", default="ckm-zones")
     ap.add_argument("--alpha", type=float, default=None)
     ap.add_argument("--seeds", type=int, default=4)
