@@ -274,16 +274,21 @@ def test_constraints_hold_through_the_iterations():
         b = Belief(sc.dynamics.A @ b.mean + sc.dynamics.B @ U[0], b.cov)
 
 
-@pytest.mark.parametrize("c", [0.05, 0.2])
-def test_azimuth_corridor_holds_where_the_ambiguity_would_leave_it(c):
+# corridors the unconstrained plan leaves by a margin (Newton's moves less: 0.2 rad there)
+@pytest.mark.parametrize(
+    ("c", "model"), [(0.05, "linear"), (0.2, "linear"), (0.05, "newton"), (0.1, "newton")]
+)
+def test_azimuth_corridor_holds_where_the_ambiguity_would_leave_it(c, model):
     """On ckm-zones at the blockage's edge the linearised ambiguity moves the planned azimuth
     by radians; with psi_corridor the joint plan keeps |psi(mu_tau) - psi_des(tau)| <= c at
-    every tau (measured from the unshifted x_des), its objective still monotone."""
+    every tau (measured from the unshifted x_des), its objective still monotone, with the
+    linear and the Newton control model."""
     sc = load_scenario("ckm-zones")
     step = 150
     b = Belief(sc.desired(step), np.eye(4) * 1e-3)
-    free = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=8)).plan(b, step)
-    planner = JointPlanner(sc, JointOptions(horizon=10, scp_max_iter=8, psi_corridor=c))
+    opts = {"horizon": 10, "scp_max_iter": 8, "scp_model": model}
+    free = JointPlanner(sc, JointOptions(**opts)).plan(b, step)
+    planner = JointPlanner(sc, JointOptions(**opts, psi_corridor=c))
     xd = planner.control.desired.window(step)
     assert np.abs(free.info["planned_mean"][:, 1] - xd[:, 1]).max() > 1.25 * c
     plan = planner.plan(b, step)
