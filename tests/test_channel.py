@@ -343,7 +343,7 @@ def test_coupled_program_with_a_vector_a_tau_equals_brute_force(N, alpha):
     K = 8
     sc = load_scenario("paper", K=K, alpha=alpha)
     rng = np.random.default_rng(int(alpha * 1e4) + N)
-    prog = CoupledSensing(sc, N, integer="exact", sensing_tol=1e-10)
+    prog = CoupledSensing(sc, N, integer="exact", sensing_tol=1e-10, time_limit_s=600)
     a0 = sc.sensing.info_coeff()
     for _ in range(3):
         W = random_spd(rng, 4, scale=rng.uniform(0.01, 3.0))

@@ -210,6 +210,7 @@ def test_exact_fleet_schedule_equals_brute_force(allow_skip):
             integer="exact",
             tol=1e-10,
             node_limit=10**5,
+            time_limit_s=600,  # never the limit: the outcome must not depend on speed
         )
         res = prog.solve(Ws)
         assert res.status == "optimal"

@@ -16,6 +16,7 @@ from .conftest import random_spd
 
 def _program(M, N, K, b, allow_skip=False, **kw):
     fl = load_fleet("fleet-4", K=K, slot_budget=b, uavs=M, allow_skip=allow_skip)
+    kw.setdefault("time_limit_s", 600)  # never the limit: the outcome must not depend on speed
     return fl, FleetSensing(fl.uavs, N, b, allow_skip=allow_skip, integer="exact", **kw)
 
 
