@@ -29,6 +29,18 @@ __all__ = ["covariance_forward", "covariance_gradient"]
 
 
 @njit(cache=True)
+def _matmul(X, Y, out, zero):  # pragma: no cover - compiled
+    """``out = X Y`` for 4 x 4 ``X``, ``Y`` (views such as ``A.T`` too), each entry summed
+    from ``zero`` in the order ``q = 0..3``."""
+    for i in range(4):
+        for j in range(4):
+            v = zero
+            for q in range(4):
+                v += X[i, q] * Y[q, j]
+            out[i, j] = v
+
+
+@njit(cache=True)
 def _update(Mm, P, ik, jf, i00, i11, i01):  # pragma: no cover - compiled
     """``P = M - (M C') Sinv (C M)``, symmetrised; ``Sinv = [[i00, i01], [i01, i11]]``."""
     for i in range(4):
@@ -69,18 +81,11 @@ def covariance_forward(Ws, S, uav, A, Q, gammas, a, f2, skip, ik, jf, keep):  # 
                 P[i, j] = Ws[u, i, j]
         acc = zero
         for tau in range(N):
-            for i in range(4):  # M_tau = A P A' + Q
-                for j in range(4):
-                    v = zero
-                    for q in range(4):
-                        v += A[i, q] * P[q, j]
-                    AP[i, j] = v
+            _matmul(A, P, AP, zero)  # M_tau = A P A' + Q
+            _matmul(AP, A.T, Mm, zero)
             for i in range(4):
                 for j in range(4):
-                    v = zero
-                    for q in range(4):
-                        v += AP[i, q] * A[j, q]
-                    Mm[i, j] = v + Q[u, i, j]
+                    Mm[i, j] += Q[u, i, j]
             if skip[m, tau]:  # no measurement: P = M
                 for i in range(4):
                     for j in range(i, 4):
@@ -147,28 +152,8 @@ def covariance_gradient(Ps, S, uav, A, gammas, a, f2, skip, ik, jf):  # pragma: 
                 if not skip[m, tau]:
                     T[i, ik] -= Ps[tau, m, i, ik] * c
                     T[i, jf] -= Ps[tau, m, i, jf] / f2[u, tau]
-            for i in range(4):  # X = Pbar T
-                for j in range(4):
-                    w = zero
-                    for q in range(4):
-                        w += Pbar[i, q] * T[q, j]
-                    X[i, j] = w
-            for i in range(4):  # Y = T' X
-                for j in range(4):
-                    w = zero
-                    for q in range(4):
-                        w += T[q, i] * X[q, j]
-                    Y[i, j] = w
-            for i in range(4):  # X = Y A
-                for j in range(4):
-                    w = zero
-                    for q in range(4):
-                        w += Y[i, q] * A[q, j]
-                    X[i, j] = w
-            for i in range(4):  # Pbar = A' X
-                for j in range(4):
-                    w = zero
-                    for q in range(4):
-                        w += A[q, i] * X[q, j]
-                    Pbar[i, j] = w
+            _matmul(Pbar, T, X, zero)  # Pbar <- A' (T' Pbar T) A
+            _matmul(T.T, X, Y, zero)
+            _matmul(Y, A, X, zero)
+            _matmul(A.T, X, Pbar, zero)
     return g
