@@ -134,3 +134,23 @@ def test_the_objectives_sum_the_kernels_and_the_sensing_costs():
     np.testing.assert_allclose(ff[0], f, rtol=1e-12)
     np.testing.assert_allclose(fgr[0], g, rtol=1e-10)
     np.testing.assert_allclose(ff[1], obj.fg(Ws[1], S)[0], rtol=1e-12)
+
+
+def test_a_broken_row_or_uav_stays_in_its_rows():
+    """A NaN covariance of one UAV or an infinite schedule in one row leaves every other row
+    as it is without them (each row is its own recursion)."""
+    rng = np.random.default_rng(11)
+    Ws, S, uav, A, Q, gammas, a, f2 = _inputs(rng, 6, 5, 3)
+    uav = np.array([0, 1, 2, 0, 1, 2], dtype=np.int64)
+    skip = np.zeros(S.shape, dtype=bool)
+    tr, Ps = covariance_forward(Ws, S, uav, A, Q, gammas, a, f2, skip, 0, 1, True)
+    g = covariance_gradient(Ps, S, uav, A, gammas, a, f2, skip, 0, 1)
+    Wb, Sb = Ws.copy(), S.copy()
+    Wb[0, 0, 0] = np.nan  # UAV 0: rows 0 and 3
+    Sb[1, 2] = np.inf  # row 1
+    trb, Psb = covariance_forward(Wb, Sb, uav, A, Q, gammas, a, f2, skip, 0, 1, True)
+    gb = covariance_gradient(Psb, Sb, uav, A, gammas, a, f2, skip, 0, 1)
+    ok = [2, 4, 5]
+    np.testing.assert_array_equal(trb[ok], tr[ok])
+    np.testing.assert_array_equal(gb[ok], g[ok])
+    assert np.isnan(trb[[0, 3]]).all()

@@ -68,7 +68,8 @@ def covariance_forward(Ws, S, uav, A, Q, gammas, a, f2, skip, ik, jf, keep):  # 
     skipped slot.
     """
     M, N = S.shape
-    zero = 0.0 * Ws[0, 0, 0]  # 0 of S's dtype
+    zero = np.zeros(1, dtype=S.dtype)[0]  # 0 of S's dtype (not from the data: a NaN row
+    # or covariance must not reach the other rows)
     trace = np.empty(M, dtype=S.dtype)
     Ps = np.empty((N if keep else 0, M, 4, 4), dtype=S.dtype)
     P = np.empty((4, 4), dtype=S.dtype)
@@ -121,7 +122,7 @@ def covariance_gradient(Ps, S, uav, A, gammas, a, f2, skip, ik, jf):  # pragma: 
     ``d tr / ds_tau = -a_tau p' Pbar_tau p``, ``p = P_tau e_k``.
     """
     N, M = Ps.shape[0], Ps.shape[1]
-    zero = 0.0 * S[0, 0]
+    zero = np.zeros(1, dtype=S.dtype)[0]  # 0 of S's dtype, whatever the data hold
     g = np.empty((M, N), dtype=S.dtype)
     Pbar = np.empty((4, 4), dtype=S.dtype)
     T = np.empty((4, 4), dtype=S.dtype)
