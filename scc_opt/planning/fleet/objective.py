@@ -142,6 +142,12 @@ class FleetObjective:
         (default all) from their covariances ``Ws`` (M, 4, 4); ``skip`` (U, B, N) bool or
         None; with ``keep`` also ``P_tau`` (N, U B, 4, 4) (``[tau]``: (U B, 4, 4)), from the
         compiled recursion (:func:`..sensing.kernels.covariance_forward`)."""
+        f, Ps, _ = self._forward(Ws, S, skip, sep, uavs, keep)
+        return f, (Ps if keep else [])
+
+    def _forward(self, Ws, S, skip, sep, uavs, keep):
+        """:meth:`forward`'s ``f`` and ``P_tau``, and the kernel arguments it built (for the
+        gradient pass of :meth:`fg`)."""
         u = np.arange(self.M) if uavs is None else np.asarray(uavs)
         U, B, N = S.shape
         Ssafe = S if skip is None else np.where(skip, 1.0, S)
@@ -151,20 +157,19 @@ class FleetObjective:
             terms = np.where(sm, sep.icpt[u][:, None, :] + sep.slope[u][:, None, :] * Ssafe, terms)
         if skip is not None:
             terms = np.where(skip, 0.0, terms)
-        Wc, Sr, uav, sk = self._kernel_args(Ws, S, skip, u)
+        args = Wc, Sr, uav, sk = self._kernel_args(Ws, S, skip, u)
         trace, Ps = covariance_forward(
             Wc, Sr, uav, self.A, self._Q, self.gammas, self.a, self._f2, sk, self.ik, self.jf, keep
         )
         f = terms.sum(axis=2).reshape(U * B) + trace
-        return f.reshape(U, B), (Ps if keep else [])
+        return f.reshape(U, B), Ps, args
 
     def fg(self, Ws, S, skip=None, sep=None, uavs=None):
         """``f`` (U, B) and ``g`` (U, B, N) (``g = 0`` on skipped slots), by reverse mode
         (:func:`..sensing.kernels.covariance_gradient`)."""
         u = np.arange(self.M) if uavs is None else np.asarray(uavs)
         U, B, N = S.shape
-        f, Ps = self.forward(Ws, S, skip, sep, u, keep=True)
-        _, Sr, uav, sk = self._kernel_args(Ws, S, skip, u)
+        f, Ps, (_, Sr, uav, sk) = self._forward(Ws, S, skip, sep, u, True)
         g = covariance_gradient(
             Ps, Sr, uav, self.A, self.gammas, self.a, self._f2, sk, self.ik, self.jf
         ).reshape(U, B, N)

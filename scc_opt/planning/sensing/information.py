@@ -226,7 +226,13 @@ class CovarianceObjective:
         Gain form, 2x2 innovation inverse in closed form (compiled:
         :func:`.kernels.covariance_forward`).
         """
-        Wc, Sc, uav, skip = self._kernel_args(W, S)
+        f, Ps, _ = self._forward(W, S, keep, sep)
+        return f, (Ps if keep else [])
+
+    def _forward(self, W, S, keep, sep):
+        """:meth:`forward`'s ``f`` and ``P_tau``, and the kernel arguments it built (for the
+        gradient pass of :meth:`fg`)."""
+        args = Wc, Sc, uav, skip = self._kernel_args(W, S)
         trace, Ps = covariance_forward(
             Wc, Sc, uav, self.A, self._Q1, self._gammas1, self._a1, self._f21, skip,
             self.ik, self.jf, keep,
@@ -234,7 +240,7 @@ class CovarianceObjective:
         f = self.sep_terms(S, sep).sum(axis=1) + trace  # + sum_tau tr(Gamma_tau P_tau)
         if self.epistemic is not None and self.epistemic.weight:
             f = f - 2.0 * self.epistemic.weight * self.epistemic.gain(S)[0]
-        return f, (Ps if keep else [])
+        return f, Ps, args
 
     def fg(self, W, S, sep: Chords | None = None):
         """Batched objective and gradient: ``S`` (M, N) -> ``f`` (M,), ``g`` (M, N).
@@ -243,8 +249,7 @@ class CovarianceObjective:
         ``T_tau = P_tau M_tau^{-1} = I - P_tau C^T R^{-1} C`` (compiled:
         :func:`.kernels.covariance_gradient`).
         """
-        f, Ps = self.forward(W, S, keep=True, sep=sep)
-        _, Sc, uav, skip = self._kernel_args(W, S)
+        f, Ps, (_, Sc, uav, skip) = self._forward(W, S, True, sep)
         g = covariance_gradient(
             Ps, Sc, uav, self.A, self._gammas1, self._a1, self._f21, skip, self.ik, self.jf
         )
