@@ -299,6 +299,28 @@ def test_azimuth_corridor_holds_where_the_ambiguity_would_leave_it(c, model):
     assert np.all(np.isfinite(plan.u_sequence)) and 1 <= plan.k_next <= 64
 
 
+def test_newton_corridor_holds_in_the_closed_loop():
+    """joint-n10-corridor (the Newton SCP) on ckm-zones at alpha = 1e-2, seed 0: every plan
+    keeps the planned azimuth within psi_corridor to 1e-9 (with the Newton QP's eigenvalues
+    clipped at 1e-10 of the largest and DAQP's default primal tolerance, steps 13-23
+    exceeded it by up to 1.7e-6)."""
+    sc = load_scenario("ckm-zones", alpha=1e-2)
+    planner = load_planner("joint-n10-corridor", sc)
+    c = planner.options.control_options().psi_corridor
+    excess = []
+    plan = planner.plan
+
+    def recording(belief, step):
+        p = plan(belief, step)
+        xd = planner.control.desired.window(step)
+        excess.append(np.abs(p.info["planned_mean"][:, 1] - xd[:, 1]).max() - c)
+        return p
+
+    planner.plan = recording
+    simulate(sc, planner, seed=0, steps=25)
+    assert len(excess) == 25 and max(excess) <= 1e-9
+
+
 # -- second-order control blocks (design.md, "Joint planning (SCP)") ---------------------------
 
 
@@ -367,8 +389,10 @@ def test_newton_model_is_the_hessian_of_the_exact_objective():
     Mc = p.newton_curvature(m, W, U, k, H2)
     w = np.linalg.eigvalsh(H2 + Mc)
     assert w.min() > 0  # the QP stays convex
+    assert w[-1] / w[0] <= 1e8 * (1 + 1e-6)  # and conditioned for DAQP
     w_full, V = np.linalg.eigh(full)
-    np.testing.assert_allclose(H2 + Mc, (V * np.maximum(w_full, 1e-10 * w_full[-1])) @ V.T,
+    assert w_full[0] < 1e-8 * w_full[-1]  # the floor is active at this point
+    np.testing.assert_allclose(H2 + Mc, (V * np.maximum(w_full, 1e-8 * w_full[-1])) @ V.T,
                                rtol=0, atol=1e-9 * scale)  # fmt: skip
 
 

@@ -336,12 +336,14 @@ class JointPlanner(QPPlanner):
     def newton_curvature(self, m, W, U, k, H2) -> np.ndarray | None:
         r"""The ``scp_model = "newton"`` curvature: ``Mc`` (2N, 2N) with ``H2 + Mc`` the PSD
         projection of ``H2 +`` :meth:`second_order` (``H2 = 2 H_ce``; eigenvalues clipped
-        at ``1e-10`` of the largest), or None if that is not finite or not positive."""
+        at ``1e-8`` of the largest, so that the QP's condition number is at most ``1e8``:
+        at ``1e-10`` DAQP's solutions exceeded the corridor rows by up to ``4e-5``), or None
+        if that is not finite or not positive."""
         P = H2 + self.second_order(m, W, U, k)
         w, V = np.linalg.eigh(0.5 * (P + P.T))
         if not np.all(np.isfinite(w)) or w[-1] <= 0:
             return None
-        Pp = (V * np.maximum(w, 1e-10 * w[-1])) @ V.T
+        Pp = (V * np.maximum(w, 1e-8 * w[-1])) @ V.T
         return 0.5 * (Pp + Pp.T) - H2
 
     def _better_start(self, m, W, data, U, k):
@@ -391,7 +393,9 @@ class JointPlanner(QPPlanner):
         P, q = 2.0 * data.H, 2.0 * data.f + c
         if Mc is not None:
             P, q = P + Mc, q - Mc @ u0
-        x, _, flag, _ = self._daqp.solve(P, q, A, bu, bl, sense)
+        # the control backend's primal tolerance (DAQP's default, 1e-6, let the rows be
+        # exceeded by up to 9e-7)
+        x, _, flag, _ = self._daqp.solve(P, q, A, bu, bl, sense, primal_tol=1e-11)
         if int(flag) not in (1, 2):
             return None
         x = np.asarray(x, dtype=float)
