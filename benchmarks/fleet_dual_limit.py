@@ -15,11 +15,13 @@ such bound**, whichever schedules were used: this script computes it by column g
 statement), and the integer master over the same columns (a schedule, by HiGHS).
 
 A closed loop of ``fleet-coupled`` (round) on the fleet gives the beliefs at every slot; at
-each chosen slot a fresh ``fleet-coupled`` plans from them, and its schedule and certified
-bound are compared with the LP value. Prints one line per slot: the round schedule's
-objective and certified bound, the master LP value (the ceiling of any price bound), the
-integer master's schedule, and ``(objective - LP) / max(1, |objective|)``, the least
-relative gap any price-decomposition bound can certify for the round schedule.
+each chosen slot a fresh ``fleet-coupled`` (no previous schedule to shift) plans from them,
+and its schedule seeds the columns. Prints one line per slot: the objective of the fresh
+plan and its certified bound, the objective of the loop's own plan at that slot (which
+started from its previous schedule too), the master LP value (the ceiling of any price
+bound), the integer master's value, and ``(objective - LP) / max(1, |objective|)`` for the
+loop's plan and the fresh one: the least relative gap any price-decomposition bound can
+certify for them.
 
 Usage: ``python benchmarks/fleet_dual_limit.py [--fleet fleet-16] [--uavs 16]
 [--slots 1 20 40 60 80] [--seed 0] [--seeds-cols 40] [--max-rounds 40] [--milp-time 60]``
@@ -138,10 +140,10 @@ def main(argv=None) -> None:
         f" closed loop, seed {args.seed}"
     )
     print(
-        f"{'slot':>4} {'round obj':>11} {'round bound':>12} {'master LP':>11}"
-        f" {'int master':>12} {'rel (obj-LP)':>13} {'cols':>5} {'s':>5}"
+        f"{'slot':>4} {'fresh obj':>11} {'its bound':>11} {'loop obj':>11} {'master LP':>11}"
+        f" {'int master':>12} {'rel loop':>9} {'rel fresh':>9} {'cols':>5} {'s':>5}"
     )
-    rels = []
+    rels, rels_loop = [], []
     for t in args.slots:
         planner = load_planner("fleet-coupled", fleet)
         planner.reset()
@@ -159,15 +161,21 @@ def main(argv=None) -> None:
             prog.obj, Ws, cols, prog.budget, integer=True, time_limit=args.milp_time
         )
         obj = float(plan.objective)
+        loop = float(run.gaps[t] + run.bounds[t])
         rel = (obj - lp) / max(1.0, abs(obj))
+        rel_loop = (loop - lp) / max(1.0, abs(loop))
         rels.append(rel)
+        rels_loop.append(rel_loop)
         print(
-            f"{t:>4} {obj:>11.4f} {float(plan.bound):>12.4f} {lp:>11.4f} {mi:>11.4f}"
-            f"{' ' if proved else '*'}"
-            f" {rel:>13.3e} {sum(map(len, cols)):>5} {time.perf_counter() - t0:>5.0f}",
+            f"{t:>4} {obj:>11.4f} {float(plan.bound):>11.4f} {loop:>11.4f} {lp:>11.4f}"
+            f" {mi:>11.4f}{' ' if proved else '*'} {rel_loop:>9.2e} {rel:>9.2e}"
+            f" {sum(map(len, cols)):>5} {time.perf_counter() - t0:>5.0f}",
             flush=True,
         )
-    print(f"median over slots of (objective - LP) / max(1, |objective|): {np.median(rels):.3e}")
+    print(
+        "median over slots of (objective - LP) / max(1, |objective|):"
+        f" {np.median(rels_loop):.3e} (loop), {np.median(rels):.3e} (fresh)"
+    )
     print("* the integer master stopped at its time limit (its best schedule so far)")
 
 
