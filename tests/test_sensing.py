@@ -18,6 +18,12 @@ from scc_opt.planning.sensing import CoupledSensing, SensingResult
 ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)
 
 
+def exact_sensing(sc, N, **kw):
+    """The exact program with a time limit that never binds: an outcome must not depend on
+    the machine's speed (Clarabel 0.9 takes 10-40 s now and then under load)."""
+    return CoupledSensing(sc, N, integer="exact", time_limit_s=600, **kw)
+
+
 # ----------------------------------------------------------------------------- references
 def spd(rng, lo=1e-3, hi=1.0):
     """Random SPD 4x4 with eigenvalues log-uniform in [lo, hi]."""
@@ -77,15 +83,13 @@ def brute_force(sc, W, N, budget=None):
 # ----------------------------------------------------------------------------- structure
 def test_problem_is_dpp():
     sc = Scenario.paper()
-    assert CoupledSensing(sc, 4, integer="exact", time_limit_s=600).problem.is_dpp()
-    assert CoupledSensing(
-        sc, 3, budget=90, relaxation="clarabel", integer="exact", time_limit_s=600
-    ).problem.is_dpp()
+    assert exact_sensing(sc, 4).problem.is_dpp()
+    assert exact_sensing(sc, 3, budget=90, relaxation="clarabel").problem.is_dpp()
 
 
 def test_sensing_cost_constant_matches_scenario():
     sc = load_scenario("paper", alpha=1e-2)
-    cs = CoupledSensing(sc, 1, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 1)
     k = np.arange(1, sc.sensing.K + 1, dtype=float)
     # the program's separable term in s = k^2 equals the model's J_s(k)
     mine = cs.objective_model.sep_terms(k[None, :] ** 2)[0]
@@ -97,9 +101,7 @@ def test_gammas_match_reference_and_factor():
     rng = np.random.default_rng(3)
     sc = Scenario.paper()
     Qs, Rs, Qf = spd(rng, 0.1, 10), np.diag([0.02, 0.05]), spd(rng, 0.1, 1)
-    cs = CoupledSensing(
-        sc, 7, stage_Q=Qs, stage_R=Rs, terminal_Q=Qf, integer="exact", time_limit_s=600
-    )
+    cs = exact_sensing(sc, 7, stage_Q=Qs, stage_R=Rs, terminal_Q=Qf)
     np.testing.assert_allclose(cs.gammas, ref_gammas(sc, 7, Qs, Rs, Qf), rtol=1e-10, atol=1e-12)
     GtG = np.einsum("nij,nik->njk", cs.gamma_factors, cs.gamma_factors)
     np.testing.assert_allclose(GtG, cs.gammas, rtol=1e-10, atol=1e-12)
@@ -113,14 +115,14 @@ def test_gamma_long_horizon_approaches_dare():
     P = solve_discrete_are(A, B, Qs, Rs)
     H = B.T @ P @ B + Rs
     L = np.linalg.solve(H, B.T @ P @ A)
-    cs = CoupledSensing(sc, 200, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 200)
     np.testing.assert_allclose(cs.gammas[0], L.T @ H @ L, rtol=1e-6, atol=1e-9)
 
 
 def test_covariances_and_objective_match_reference():
     rng = np.random.default_rng(11)
     sc = load_scenario("paper", alpha=1e-2)
-    cs = CoupledSensing(sc, 6, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 6)
     for _ in range(5):
         W = spd(rng)
         k = rng.uniform(1, sc.sensing.K, 6)
@@ -134,7 +136,7 @@ def test_gradient_matches_central_differences():
     rng = np.random.default_rng(5)
     for alpha in (1e-3, 1e-1):
         sc = load_scenario("paper", alpha=alpha)
-        cs = CoupledSensing(sc, 5, integer="exact", time_limit_s=600)
+        cs = exact_sensing(sc, 5)
         for _ in range(4):
             W = spd(rng)
             s = rng.uniform(1, sc.sensing.K, 5) ** 2
@@ -153,7 +155,7 @@ def test_gradient_matches_central_differences():
 def test_clarabel_relaxation_is_tight(N):
     rng = np.random.default_rng(100 + N)
     sc = Scenario.paper()
-    cs = CoupledSensing(sc, N, relaxation="clarabel", integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, N, relaxation="clarabel")
     for W in (np.array(sc.dynamics.Q), spd(rng), spd(rng, 1e-3, 1e-2)):
         s, value, status, _ = cs.relax_conic(W)
         assert status == "optimal"
@@ -171,7 +173,7 @@ def test_clarabel_relaxation_is_tight(N):
 def test_root_bounds_agree_with_budget_and_node_box():
     rng = np.random.default_rng(7)
     sc = load_scenario("paper", alpha=1e-3)
-    cs = CoupledSensing(sc, 4, budget=100, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 4, budget=100)
     for _ in range(3):
         W = spd(rng)
         s_r, lb_r, _, _ = cs.relax(W, backend="riccati")
@@ -202,15 +204,13 @@ def test_exact_matches_brute_force(N, bound, chords, envelope):
     rng = np.random.default_rng(20 + N)
     for alpha in ALPHAS:
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(
+        cs = exact_sensing(
             sc,
             N,
             relaxation=bound,
             sensing_tol=1e-11,
             chords=chords,
             envelope=envelope,
-            integer="exact",
-            time_limit_s=600,
         )
         for W in (spd(rng), spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N)
@@ -234,15 +234,13 @@ def test_exact_with_budget_matches_brute_force(N, budget, bound, envelope):
     rng = np.random.default_rng(40 + N)
     for alpha in (1e-3, 1e-2, 1e-1):
         sc = load_scenario("paper", K=8, alpha=alpha)
-        cs = CoupledSensing(
+        cs = exact_sensing(
             sc,
             N,
             budget=budget,
             relaxation=bound,
             sensing_tol=1e-11,
             envelope=envelope,
-            integer="exact",
-            time_limit_s=600,
         )
         for W in (spd(rng), spd(rng, 1e-3, 1e-2)):
             k_ref, f_ref = brute_force(sc, W, N, budget=budget)
@@ -278,7 +276,7 @@ def test_bound_below_objective_and_round_not_better_than_exact():
 
 def test_node_limit_reports_incumbent_and_gap():
     sc = load_scenario("paper", alpha=1e-3)
-    cs = CoupledSensing(sc, 10, node_limit=3, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 10, node_limit=3)
     res = cs.solve(np.array(sc.dynamics.Q))
     assert res.status == "node_limit"
     assert res.nodes <= 3 + 2
@@ -288,9 +286,7 @@ def test_node_limit_reports_incumbent_and_gap():
 
 def test_clarabel_failure_falls_back_to_riccati(monkeypatch):
     sc = load_scenario("paper", K=8, alpha=1e-2)
-    cs = CoupledSensing(
-        sc, 2, relaxation="clarabel", sensing_tol=1e-11, integer="exact", time_limit_s=600
-    )
+    cs = exact_sensing(sc, 2, relaxation="clarabel", sensing_tol=1e-11)
     monkeypatch.setattr(cs, "relax_conic", lambda W, kl, kh: (None, np.nan, "solver_error", 0.0))
     W = np.array(sc.dynamics.Q)
     with warnings.catch_warnings():
@@ -307,28 +303,25 @@ def test_clarabel_failure_falls_back_to_riccati(monkeypatch):
 def test_argument_errors():
     sc = Scenario.paper()
     with pytest.raises(ConfigError, match="horizon"):
-        CoupledSensing(sc, 0, integer="exact", time_limit_s=600)
+        exact_sensing(sc, 0)
     with pytest.raises(ConfigError, match="k_min"):
-        CoupledSensing(sc, 2, k_min=0, integer="exact", time_limit_s=600)
+        exact_sensing(sc, 2, k_min=0)
     with pytest.raises(ConfigError, match="k_max"):
-        CoupledSensing(sc, 2, k_max=65, integer="exact", time_limit_s=600)
+        exact_sensing(sc, 2, k_max=65)
     with pytest.raises(ConfigError, match="k_max.*k_min"):
-        CoupledSensing(sc, 2, k_min=10, k_max=5, integer="exact", time_limit_s=600)
+        exact_sensing(sc, 2, k_min=10, k_max=5)
     with pytest.raises(ConfigError, match="budget.*infeasible budget"):
-        CoupledSensing(sc, 3, k_min=4, budget=11, integer="exact", time_limit_s=600)
+        exact_sensing(sc, 3, k_min=4, budget=11)
     with pytest.raises(ConfigError, match="integer"):
         CoupledSensing(sc, 2, integer="heuristic")
     with pytest.raises(ConfigError, match="relaxation"):
-        CoupledSensing(sc, 2, relaxation="gurobi", integer="exact", time_limit_s=600)
+        exact_sensing(sc, 2, relaxation="gurobi")
     with pytest.warns(FutureWarning, match="bound"):  # the old name still works (one place)
-        assert (
-            CoupledSensing(sc, 2, bound="clarabel", integer="exact", time_limit_s=600).relaxation
-            == "clarabel"
-        )
+        assert exact_sensing(sc, 2, bound="clarabel").relaxation == "clarabel"
     # a planner file giving both names, differently: refused, not one silently dropped
     with pytest.raises(ConfigError, match=r"field 'bound': give 'relaxation' only"):
         load_planner("coupled-n10", sc, bound="riccati", relaxation="clarabel")
-    cs = CoupledSensing(sc, 2, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, 2)
     with pytest.raises(ConfigError, match="W"):
         cs.solve(-np.eye(4))
     with pytest.raises(ConfigError, match="'s'"):
@@ -346,8 +339,8 @@ def test_chord_bound_is_valid_and_tighter(alpha):
     sc = load_scenario("paper", alpha=alpha)
     N = 4
     rng = np.random.default_rng(5)
-    on = CoupledSensing(sc, N, chords=True, integer="exact", time_limit_s=600)
-    off = CoupledSensing(sc, N, chords=False, integer="exact", time_limit_s=600)
+    on = exact_sensing(sc, N, chords=True)
+    off = exact_sensing(sc, N, chords=False)
     gammas = ref_gammas(sc, N)
     for _ in range(3):
         W = spd(rng)
@@ -380,7 +373,7 @@ def test_integer_envelope_bound_is_valid_and_above_the_box_certificate(alpha):
 
     sc = load_scenario("paper", K=6, alpha=alpha)
     N = 3
-    cs = CoupledSensing(sc, N, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, N)
     obj = cs.objective_model
     gammas = ref_gammas(sc, N)
     rng = np.random.default_rng(int(7 / alpha))
@@ -406,7 +399,7 @@ def test_a_fixed_point_of_the_envelope_certifies_its_schedule():
 
     sc = load_scenario("paper", K=8, alpha=1e-1)
     N = 3
-    cs = CoupledSensing(sc, N, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, N)
     gammas = ref_gammas(sc, N)
     rng = np.random.default_rng(11)
     kl, kh = np.ones(N), np.full(N, 8.0)
@@ -430,7 +423,7 @@ def test_the_envelope_stops_at_the_cutoff_and_reports_its_start_otherwise():
 
     sc = load_scenario("paper", K=8, alpha=1e-2)
     N = 3
-    cs = CoupledSensing(sc, N, integer="exact", time_limit_s=600)
+    cs = exact_sensing(sc, N)
     obj = cs.objective_model
     W = spd(np.random.default_rng(3))
     kl, kh = np.ones(N), np.full(N, 8.0)
@@ -456,7 +449,7 @@ def test_an_envelope_without_a_finite_bound_leaves_the_search_to_the_relaxation(
     monkeypatch.setattr(program, "envelope_bound", broken)
     rng = np.random.default_rng(17)
     sc = load_scenario("paper", K=8, alpha=1e-1)
-    cs = CoupledSensing(sc, 2, integer="exact", sensing_tol=1e-11, time_limit_s=600)
+    cs = exact_sensing(sc, 2, sensing_tol=1e-11)
     W = spd(rng)
     kl, kh = np.array([1.0, 2.0]), np.array([5.0, 8.0])
     node = cs._relax(W, kl, kh, "riccati", np.array([4.0, 9.0]), cutoff=np.inf)
