@@ -68,8 +68,9 @@ def covariance_forward(Ws, S, uav, A, Q, gammas, a, f2, skip, ik, jf, keep):  # 
     skipped slot.
     """
     M, N = S.shape
-    zero = np.zeros(1, dtype=S.dtype)[0]  # 0 of S's dtype (not from the data: a NaN row
-    # or covariance must not reach the other rows)
+    # 0 of S's dtype, not derived from the data: a NaN row or covariance must not reach the
+    # other rows
+    zero = np.zeros(1, dtype=S.dtype)[0]
     trace = np.empty(M, dtype=S.dtype)
     Ps = np.empty((N if keep else 0, M, 4, 4), dtype=S.dtype)
     P = np.empty((4, 4), dtype=S.dtype)
